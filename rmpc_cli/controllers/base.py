@@ -1,0 +1,240 @@
+"""What every controller shares: weights, limits, the step record and the QP step loop.
+
+Every MPC variant here solves the same finite-horizon problem over the slip-angle moves
+``u_0..u_{m-1}`` (rad; moves after the control horizon m are blocked, ``u_i = u_{m-1}``)::
+
+    min  sum_{i=1..p} (w_y e_i)^2 + (w_h (psi_i - th_i))^2
+       + sum_{i=0..p-1} (w_u u_i)^2 + (w_du (u_i - u_{i-1}))^2
+    s.t. z_{i+1} = A_i z_i + B_i u_i + c_i,  z_0 = measured,  u_{-1} = last applied input,
+         |u_i| <= beta_max,  |u_i - u_{i-1}| <= dbeta_max
+
+with ``e_i = C_i z_i - r_i`` the lateral error to the reference window. The variants differ
+only in the affine model sequence ``(A_i, B_i, c_i)`` and the state ``z`` they use, which
+each one builds in :meth:`HorizonController.horizon_data`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from rmpc_cli.controllers.qp import QPData, QPSolution, QPSolver
+from rmpc_cli.plant import Bicycle, FloatArray
+from rmpc_cli.references.base import Window, unwrap_near
+
+STATUS_OK = "optimal"
+STATUS_INACCURATE = "inaccurate"
+STATUS_FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Effective (post-alpha) weights, each multiplying its error before squaring.
+
+    Attributes
+    ----------
+    output : float
+        On the lateral error, 1/m.
+    heading : float
+        On the heading error, 1/rad.
+    input, input_rate : float
+        On beta and on beta moves, 1/rad.
+    """
+
+    output: float
+    heading: float
+    input: float
+    input_rate: float
+
+
+def scale_weights(
+    output: float, heading: float, inp: float, rate: float, alpha: float, rule: str
+) -> CostWeights:
+    """Apply the alpha rule of SPEC.md section 3.
+
+    ``aggressive``: W_y*alpha, W_u/alpha, W_du/alpha (larger alpha is more aggressive).
+    ``paper``: eqs. 13-15 literally, W_y*alpha, W_u/alpha, W_du*alpha (with W_u = 0 this
+    scales the whole cost by alpha^2 and leaves the optimum unchanged). The heading weight
+    is scaled like the output weight.
+    """
+    if rule == "paper":
+        return CostWeights(output * alpha, heading * alpha, inp / alpha, rate * alpha)
+    return CostWeights(output * alpha, heading * alpha, inp / alpha, rate / alpha)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Input limits on the slip angle, derived from the steering limits (SPEC.md section 2).
+
+    Attributes
+    ----------
+    beta_max : float
+        ``atan(l_r / (l_f + l_r) tan(max_steer))``, rad.
+    dbeta_max : float
+        ``l_r / (l_f + l_r) * max_steer_rate * Ts``, rad per sample: this bound on beta
+        moves guarantees the bound on steering moves, since d beta / d delta >= l_r/(l_f+l_r).
+    """
+
+    beta_max: float
+    dbeta_max: float
+
+    @classmethod
+    def from_vehicle(
+        cls, bike: Bicycle, max_steer: float, max_steer_rate: float, ts: float
+    ) -> Limits:
+        """Limits for the controller's model ``bike`` at sample time ``ts`` s."""
+        return cls(bike.beta_from_delta(max_steer), bike.ratio * max_steer_rate * ts)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One controller step.
+
+    Attributes
+    ----------
+    beta : float
+        Slip-angle command for the coming sample, rad (before the steering projection).
+    status : str
+        ``optimal``, ``inaccurate`` (solution used, but the solver flagged it) or ``failed``
+        (no usable solution: the next move of the previous plan was applied).
+    iterations : int
+        Solver iterations (0 when unknown).
+    solve_time_s : float
+        Wall time of the model update and the solve, s.
+    """
+
+    beta: float
+    status: str
+    iterations: int
+    solve_time_s: float
+
+
+class Controller(ABC):
+    """The protocol the closed loop uses."""
+
+    @abstractmethod
+    def reset(self, state: FloatArray, beta: float) -> None:
+        """Start a run at plant state (3,) with ``beta`` (rad) the last applied input."""
+
+    @abstractmethod
+    def step(self, measured: FloatArray, window: Window) -> StepResult:
+        """Compute the input for the coming sample from a measured state (3,)."""
+
+    @abstractmethod
+    def applied(self, beta: float) -> None:
+        """Tell the controller the slip angle (rad, in its model) that was really applied."""
+
+    @property
+    @abstractmethod
+    def solver_name(self) -> str:
+        """The solver that runs (e.g. ``daqp``, ``osqp``, ``clarabel``)."""
+
+
+class HorizonController(Controller):
+    """Shared step loop: build the horizon data, solve the QP, fall back on failure."""
+
+    #: index of x in the model state z (y and psi follow it)
+    pos_index: int = 0
+    state_dim: int = 3
+
+    def __init__(
+        self,
+        bike: Bicycle,
+        ts: float,
+        horizon: int,
+        control_horizon: int,
+        weights: CostWeights,
+        limits: Limits,
+        solver: QPSolver,
+    ) -> None:
+        self.bike = bike
+        self.ts = ts
+        self.p = horizon
+        self.m = control_horizon
+        self.weights = weights
+        self.limits = limits
+        self.solver = solver
+        self.u_prev = 0.0
+        self._plan: FloatArray | None = None
+        self._plan_age = 0
+
+    @property
+    def solver_name(self) -> str:
+        return self.solver.name
+
+    def reset(self, state: FloatArray, beta: float) -> None:
+        self.u_prev = float(beta)
+        self._plan = None
+        self._plan_age = 0
+
+    def applied(self, beta: float) -> None:
+        self.u_prev = float(beta)
+
+    @abstractmethod
+    def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                          FloatArray, FloatArray]:
+        """Model sequence in the local frame (origin at the measured position).
+
+        Returns ``A`` (p, n, n), ``B`` (p, n), ``c`` (p, n), ``z0`` (n,).
+        """
+
+    def output_rows(self, measured: FloatArray, window: Window) -> tuple[FloatArray, FloatArray]:
+        """Lateral-error rows ``C`` (p, n) and targets ``r`` (p, 2) = (lateral, heading)."""
+        n, j = self.state_dim, self.pos_index
+        th = unwrap_near(window.headings, float(measured[2]))
+        normal = np.column_stack([-np.sin(th), np.cos(th)])
+        rows = np.zeros((self.p, n))
+        rows[:, j : j + 2] = normal
+        local = window.points - measured[:2]
+        targets = np.column_stack([np.einsum("ij,ij->i", normal, local), th])
+        return rows, targets
+
+    def step(self, measured: FloatArray, window: Window) -> StepResult:
+        start = time.perf_counter()
+        a, b, c, z0 = self.horizon_data(measured)
+        rows, targets = self.output_rows(measured, window)
+        data = QPData(a=a, b=b, c=c, z0=z0, rows=rows, targets=targets, u_prev=self.u_prev)
+        solution = self.solver.solve(data)
+        beta, status = self._accept(solution)
+        elapsed = time.perf_counter() - start
+        return StepResult(beta, status, solution.iterations, elapsed)
+
+    def _accept(self, solution: QPSolution) -> tuple[float, str]:
+        usable = solution.u is not None and bool(np.all(np.isfinite(solution.u)))
+        if usable and solution.u is not None:
+            self._plan = solution.u
+            self._plan_age = 0
+            self.after_solve(solution)
+            status = STATUS_OK if solution.status == STATUS_OK else STATUS_INACCURATE
+            return float(solution.u[0]), status
+        # No usable solution: apply the next move of the previous plan, or hold the input.
+        self._plan_age += 1
+        if self._plan is not None and self._plan_age < len(self._plan):
+            beta = float(self._plan[self._plan_age])
+        else:
+            beta = self.u_prev
+        lim = self.limits
+        beta = float(np.clip(beta, self.u_prev - lim.dbeta_max, self.u_prev + lim.dbeta_max))
+        return float(np.clip(beta, -lim.beta_max, lim.beta_max)), STATUS_FAILED
+
+    def after_solve(self, solution: QPSolution) -> None:
+        """Hook for controllers that keep the plan (e.g. trajectory linearization)."""
+
+    @property
+    def plan(self) -> FloatArray | None:
+        """The latest accepted move plan (m,), rad."""
+        return self._plan
+
+
+def local_state(measured: FloatArray) -> FloatArray:
+    """The measured state in the local frame: position at the origin, heading kept (3,)."""
+    return np.array([0.0, 0.0, float(measured[2])])
+
+
+def wrap(angle: float) -> float:
+    """Angle (rad) wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi

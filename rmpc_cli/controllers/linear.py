@@ -1,0 +1,32 @@
+"""``baseline`` and ``weight_tuning``: linear MPC on the model linearized ONCE (paper IV).
+
+The Euler model is linearized at the initial state and input (eq. 9 corrected: its third
+row is ``[0 0 1]``, the Jacobian, not ``[1 0 0]``). The affine model is translation-invariant
+in (x, y), so it is used as is in the local frame of every step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rmpc_cli.controllers.base import HorizonController, local_state
+from rmpc_cli.plant import FloatArray
+
+
+class LinearMPC(HorizonController):
+    """LTI MPC: one affine model ``s+ = A s + B beta + c`` for the whole run."""
+
+    def reset(self, state: FloatArray, beta: float) -> None:
+        super().reset(state, beta)
+        a, b, c = self.bike.affine(np.asarray(state, dtype=float), float(beta), self.ts)
+        # c is taken with the operating point's position moved to the origin: (A - I) has
+        # zero x and y columns, so c is the same in every translated frame.
+        origin = np.array([0.0, 0.0, float(state[2])])
+        c = self.bike.euler(origin, float(beta), self.ts) - a @ origin - b * float(beta)
+        self._a = np.broadcast_to(a, (self.p, 3, 3)).copy()
+        self._b = np.broadcast_to(b, (self.p, 3)).copy()
+        self._c = np.broadcast_to(c, (self.p, 3)).copy()
+
+    def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                          FloatArray, FloatArray]:
+        return self._a, self._b, self._c, local_state(measured)

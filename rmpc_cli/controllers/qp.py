@@ -1,0 +1,205 @@
+"""The horizon QP: its data, its structure, and the CVXPY declaration that defines it.
+
+:class:`CvxpyQP` declares the problem of :mod:`rmpc_cli.controllers.base` ONCE with
+``cp.Parameter`` objects (DPP); each solve only assigns values. It is the definition of
+every controller's problem; faster solvers must reproduce its answers.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import cvxpy as cp
+import numpy as np
+
+from rmpc_cli.plant import FloatArray
+
+#: OSQP at CVXPY's default tolerances stops at max_iter on a large share of this badly scaled
+#: QP and returns inaccurate moves (SPEC.md section 1): these settings match Clarabel.
+OSQP_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-9,
+    "eps_rel": 1e-9,
+    "max_iter": 400_000,
+    "polish": True,
+    "adaptive_rho": True,
+}
+
+
+@dataclass(frozen=True)
+class QPData:
+    """One step's problem data (local frame: origin at the measured position).
+
+    Attributes
+    ----------
+    a : ndarray, shape (p, n, n)
+        State matrices ``A_i``.
+    b : ndarray, shape (p, n)
+        Input vectors ``B_i`` (per rad of beta).
+    c : ndarray, shape (p, n)
+        Affine terms ``c_i``.
+    z0 : ndarray, shape (n,)
+        Initial state.
+    rows : ndarray, shape (p, n)
+        Lateral-error rows ``C_i`` for prediction steps 1..p (unit normal on the position).
+    targets : ndarray, shape (p, 2)
+        Lateral target ``r_i`` (m) and heading target ``th_i`` (rad) per step.
+    u_prev : float
+        Slip angle applied over the previous sample, rad.
+    """
+
+    a: FloatArray
+    b: FloatArray
+    c: FloatArray
+    z0: FloatArray
+    rows: FloatArray
+    targets: FloatArray
+    u_prev: float
+
+
+@dataclass(frozen=True)
+class QPStructure:
+    """What stays fixed for a controller's lifetime.
+
+    ``heading_index`` is the position of psi in z; weights multiply errors before squaring.
+    """
+
+    n: int
+    p: int
+    m: int
+    heading_index: int
+    w_output: float
+    w_heading: float
+    w_input: float
+    w_rate: float
+    beta_max: float
+    dbeta_max: float
+
+    def blocking(self) -> FloatArray:
+        """Move-blocking map (p, m): ``u_full = M @ u``, moves after m held."""
+        mat = np.zeros((self.p, self.m))
+        for i in range(self.p):
+            mat[i, min(i, self.m - 1)] = 1.0
+        return mat
+
+    def differencing(self) -> FloatArray:
+        """Map (m, m) with ``du = D @ u - e0 u_prev``: ``du_i = u_i - u_{i-1}``."""
+        return np.eye(self.m) - np.eye(self.m, k=-1)
+
+
+@dataclass(frozen=True)
+class QPSolution:
+    """Outcome of one solve: ``u`` (m,) in rad, or None when there is no usable answer."""
+
+    u: FloatArray | None
+    status: str  # "optimal", "inaccurate" or "failed"
+    iterations: int
+    states: FloatArray | None = None  # predicted z (p+1, n), when the solver gives it
+
+
+class QPSolver(Protocol):
+    """Solves the horizon QP of a fixed :class:`QPStructure`."""
+
+    name: str
+
+    def solve(self, data: QPData) -> QPSolution:
+        """Solve one step's problem."""
+        ...
+
+
+CVXPY_STATUS = {
+    cp.OPTIMAL: "optimal",
+    cp.OPTIMAL_INACCURATE: "inaccurate",
+}
+
+
+class CvxpyQP:
+    """The horizon QP declared once in CVXPY with Parameters (DPP).
+
+    Parameters
+    ----------
+    structure : QPStructure
+        Sizes, weights and limits.
+    solver : str
+        An installed CVXPY solver name (``osqp``, ``clarabel``, ...).
+    warm_start : bool
+        Pass CVXPY's warm start (re-use the solver's factorization between solves).
+    """
+
+    def __init__(self, structure: QPStructure, solver: str = "osqp",
+                 warm_start: bool = True) -> None:
+        st = structure
+        self.structure = st
+        self.name = solver.lower()
+        self.warm_start = warm_start
+        n, p, m = st.n, st.p, st.m
+        self.a = [cp.Parameter((n, n), name=f"A{i}") for i in range(p)]
+        self.b = cp.Parameter((p, n), name="B")
+        self.c = cp.Parameter((p, n), name="c")
+        self.z0 = cp.Parameter(n, name="z0")
+        self.rows = cp.Parameter((p, n), name="C")
+        self.targets = cp.Parameter((p, 2), name="r")
+        self.u_prev = cp.Parameter(name="u_prev")
+        self.z = cp.Variable((p + 1, n), name="z")
+        self.u = cp.Variable(m, name="u")
+
+        u_full = st.blocking() @ self.u
+        e0 = np.zeros(m)
+        e0[0] = 1.0
+        du = st.differencing() @ self.u - e0 * self.u_prev
+        constraints = [self.z[0] == self.z0]
+        for i in range(p):
+            constraints.append(
+                self.z[i + 1] == self.a[i] @ self.z[i] + self.b[i] * u_full[i] + self.c[i]
+            )
+        constraints += [cp.abs(self.u) <= st.beta_max, cp.abs(du) <= st.dbeta_max]
+        lateral = cp.sum(cp.multiply(self.rows, self.z[1:]), axis=1) - self.targets[:, 0]
+        heading = self.z[1:, st.heading_index] - self.targets[:, 1]
+        terms = [st.w_output**2 * cp.sum_squares(lateral)]
+        if st.w_heading > 0:
+            terms.append(st.w_heading**2 * cp.sum_squares(heading))
+        if st.w_input > 0:
+            terms.append(st.w_input**2 * cp.sum_squares(u_full))
+        if st.w_rate > 0:
+            terms.append(st.w_rate**2 * cp.sum_squares(du))
+        self.problem = cp.Problem(cp.Minimize(cp.sum(terms)), constraints)
+
+    def is_dpp(self) -> bool:
+        """Whether the declaration follows CVXPY's DPP rules (parameters re-used fast)."""
+        return bool(self.problem.is_dpp())
+
+    def assign(self, data: QPData) -> None:
+        """Set every parameter from one step's data."""
+        for i, param in enumerate(self.a):
+            param.value = data.a[i]
+        self.b.value = data.b
+        self.c.value = data.c
+        self.z0.value = data.z0
+        self.rows.value = data.rows
+        self.targets.value = data.targets
+        self.u_prev.value = data.u_prev
+
+    def solve(self, data: QPData) -> QPSolution:
+        """Assign and solve; a solver error or a non-optimal status is a failed solve."""
+        self.assign(data)
+        opts: dict[str, Any] = dict(OSQP_SETTINGS) if self.name == "osqp" else {}
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # inaccurate results are counted, not warned
+                self.problem.solve(solver=self.name.upper(), warm_start=self.warm_start,
+                                   **opts)
+        except (cp.error.SolverError, ValueError, ArithmeticError):
+            return QPSolution(None, "failed", 0)
+        status = CVXPY_STATUS.get(self.problem.status, "failed")
+        stats = self.problem.solver_stats
+        iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
+        if status == "failed" or self.u.value is None:
+            return QPSolution(None, "failed", iters)
+        return QPSolution(np.array(self.u.value, dtype=float), status, iters,
+                          np.array(self.z.value, dtype=float))
+
+
+def installed_solvers() -> list[str]:
+    """Lower-case names of the CVXPY solvers installed here."""
+    return sorted(s.lower() for s in cp.installed_solvers())

@@ -1,0 +1,63 @@
+"""``velocity``: successive linearization in incremental ("velocity form") states (paper VI).
+
+Differencing the linearized Euler model gives ``ds_{k+1} = A_k ds_k + B_k dbeta_k`` with
+``ds_k = s_k - s_{k-1}`` (paper eqs. 29-32, whose A lacks the (x, y) identity block
+of the increments only by notation). The input is the move ``dbeta``, so the input bound IS
+the rate bound. To track positions, the controller accumulates the predicted increments from
+the MEASURED position: ``s_i = s_meas + sum_{j<=i} ds_j``. The cost on ``s_i - r_i`` is the
+paper's cost on increments whose references lead from the measured position to the reference
+points ahead (eqs. 34-37 done as meant), so position error feeds back.
+
+The measured increment ``ds_0`` carries the plant's true motion: with no move the prediction
+extrapolates the real curvature, whatever the model's ``l_r`` or ``V``, which removes the
+steady offset that the position form keeps under model mismatch. The price is that it
+differentiates the measurements: measurement noise is amplified.
+
+For a shared QP the model is written with the slip angle itself as decision variable
+(``dbeta_i = u_i - u_{i-1}``, an exact change of variables) and the state
+``z = (ds (3), s (3), u_prev (1))``::
+
+    ds_{i+1} = A ds_i + B (u_i - u_prev,i)
+    s_{i+1}  = s_i + ds_{i+1}
+    u_prev,{i+1} = u_i
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rmpc_cli.controllers.base import HorizonController, local_state
+from rmpc_cli.plant import FloatArray
+
+
+class VelocityMPC(HorizonController):
+    """Incremental-state MPC; offset-free under plant/model mismatch."""
+
+    pos_index = 3
+    state_dim = 7
+
+    def reset(self, state: FloatArray, beta: float) -> None:
+        super().reset(state, beta)
+        self._last: FloatArray | None = None
+
+    def increment(self, measured: FloatArray) -> FloatArray:
+        """Measured ``s_k - s_{k-1}`` (3,); at the first step, the model's prediction."""
+        if self._last is None:
+            return self.bike.euler(measured, self.u_prev, self.ts) - measured
+        return np.asarray(measured, dtype=float) - self._last
+
+    def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                          FloatArray, FloatArray]:
+        ds0 = self.increment(measured)
+        self._last = np.array(measured, dtype=float)
+        a3, b3 = self.bike.jacobians(local_state(measured), self.u_prev, self.ts)
+        a = np.zeros((7, 7))
+        a[0:3, 0:3] = a3
+        a[0:3, 6] = -b3
+        a[3:6, 0:3] = a3
+        a[3:6, 3:6] = np.eye(3)
+        a[3:6, 6] = -b3
+        b = np.concatenate([b3, b3, [1.0]])
+        z0 = np.concatenate([ds0, local_state(measured), [self.u_prev]])
+        return (np.broadcast_to(a, (self.p, 7, 7)).copy(), np.broadcast_to(b, (self.p, 7)).copy(),
+                np.zeros((self.p, 7)), z0)

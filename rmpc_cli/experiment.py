@@ -1,0 +1,126 @@
+"""One experiment end to end: resolve a spec, simulate it, write its run folder."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rmpc_cli.errors import UserError
+from rmpc_cli.metrics import compute_metrics
+from rmpc_cli.references import build_reference
+from rmpc_cli.references.base import Reference
+from rmpc_cli.results import run_id, staged_folder, write_run_files
+from rmpc_cli.run import Run
+from rmpc_cli.simulate import ProgressCallback, simulate
+from rmpc_cli.spec import (
+    DEFAULT_DURATION_S,
+    ExperimentSpec,
+    InitialState,
+    Simulation,
+    WaypointsRef,
+    spec_to_data,
+)
+
+WAYPOINTS_COPY = "waypoints.csv"
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """A spec with every default filled, the reference it builds and its source files."""
+
+    spec: ExperimentSpec
+    reference: Reference
+    base_dir: Path
+
+    @property
+    def data(self) -> dict[str, Any]:
+        """The resolved spec as written to ``spec.yaml`` (a waypoints file as its copy)."""
+        data = spec_to_data(self.spec)
+        if isinstance(self.spec.reference, WaypointsRef):
+            data["reference"]["file"] = WAYPOINTS_COPY
+        return data
+
+
+def resolve(spec: ExperimentSpec, base_dir: Path) -> Resolved:
+    """Fill the defaults that depend on the reference: a path's start pose and duration.
+
+    Raises :class:`~rmpc_cli.errors.UserError` if the reference cannot be built (e.g. a
+    missing waypoints file).
+    """
+    reference = build_reference(spec.reference, base_dir)
+    plant = spec.plant
+    if plant.initial is None:
+        pose = reference.initial_pose() or (0.0, 0.0, 0.0)
+        initial = InitialState(x=pose[0], y=pose[1], psi=pose[2], delta=0.0)
+        plant = plant.model_copy(update={"initial": initial})
+    sim = spec.simulation
+    if sim.duration is None:
+        speed = spec.vehicle.speed * spec.plant.speed_scale
+        duration = reference.default_duration(speed) or DEFAULT_DURATION_S
+        sim = Simulation(duration=duration)
+    return Resolved(spec.model_copy(update={"plant": plant, "simulation": sim}), reference,
+                    base_dir)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one run produced."""
+
+    folder: Path | None
+    run: Run
+    metrics: dict[str, Any]
+
+
+def execute(resolved: Resolved, on_step: ProgressCallback | None = None) -> tuple[Run,
+                                                                                 dict[str, Any]]:
+    """Simulate a resolved spec; the run's spec is the resolved data (as on disk)."""
+    run = simulate(resolved.spec, resolved.reference, on_step=on_step)
+    run = Run(data=run.data, spec=resolved.data, info=run.info)
+    return run, compute_metrics(run)
+
+
+def write_outcome(
+    resolved: Resolved,
+    run: Run,
+    metrics: dict[str, Any],
+    out_root: Path,
+    *,
+    swept: dict[str, Any] | None = None,
+    plots: bool = True,
+    pdf: bool = False,
+) -> Path:
+    """Write the run folder ``out_root/<name>/<run id>/`` atomically and return it."""
+    final = out_root / resolved.spec.name / run_id(run.spec, swept)
+    with staged_folder(final) as stage:
+        write_run_files(stage, run, metrics)
+        if isinstance(resolved.spec.reference, WaypointsRef):
+            source = resolved.base_dir / resolved.spec.reference.file
+            shutil.copyfile(source, stage / WAYPOINTS_COPY)
+        if plots:
+            from rmpc_cli.plots import save_run_figures
+
+            save_run_figures(run, resolved.reference, stage, pdf=pdf)
+    return final
+
+
+def run_experiment(
+    spec: ExperimentSpec,
+    base_dir: Path,
+    out_root: Path | None,
+    *,
+    plots: bool = True,
+    pdf: bool = False,
+    on_step: ProgressCallback | None = None,
+) -> Outcome:
+    """Resolve, simulate and (unless ``out_root`` is None) write one experiment."""
+    resolved = resolve(spec, base_dir)
+    run, metrics = execute(resolved, on_step)
+    folder = None
+    if out_root is not None:
+        try:
+            folder = write_outcome(resolved, run, metrics, out_root, plots=plots, pdf=pdf)
+        except OSError as exc:
+            raise UserError(f"{out_root}: cannot write results: {exc}") from None
+    return Outcome(folder, run, metrics)

@@ -1,0 +1,129 @@
+"""Figures (the only module that imports matplotlib; imported lazily by its callers).
+
+Each function builds and returns a :class:`matplotlib.figure.Figure` with the object API
+(no pyplot global state).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib as mpl
+
+mpl.use("Agg")
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from rmpc_cli.references.base import Drawing, Reference
+from rmpc_cli.run import Run
+
+FIGURES_DIR = "figures"
+
+
+def _title(run: Run) -> str:
+    c = run.spec["controller"]
+    return (f"{run.spec['name']}: {c['model']}, alpha {c['alpha']:g}, Ts {c['ts']:g} s, "
+            f"p {c['horizon']}, m {c['control_horizon']}")
+
+
+def signal_response(run: Run) -> Figure:
+    """y and y_ref against t (the paper's Figs. 2-4), measured y faint."""
+    fig = Figure(figsize=(8, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    t = run.column("t")
+    if np.any(run.column("y_meas") != run.column("y")):
+        ax.plot(t, run.column("y_meas"), color="0.75", lw=0.8, label="y measured")
+    ax.plot(t, run.column("y_ref"), "k--", lw=1.2, label="reference")
+    ax.plot(t, run.column("y"), color="C0", lw=1.6, label="y")
+    ax.set(xlabel="t [s]", ylabel="y [m]", title=_title(run))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    return fig
+
+
+def _draw_reference(ax: Axes, drawing: Drawing) -> None:
+    ax.plot(drawing.line[:, 0], drawing.line[:, 1], "k--", lw=1.0, label="reference")
+    for i, cones in enumerate(drawing.cones):
+        ax.plot(cones[:, 0], cones[:, 1], "^", color="orange", ms=4,
+                label="cones" if i == 0 else None)
+
+
+def path_tracking(runs: Sequence[Run], drawing: Drawing, title: str | None = None) -> Figure:
+    """x-y plane: the reference (and cones) with every run's path (Figs. 8a-8d, 9)."""
+    fig = Figure(figsize=(9, 6), layout="constrained")
+    ax = fig.add_subplot()
+    _draw_reference(ax, drawing)
+    for i, run in enumerate(runs):
+        label = run.spec["controller"]["model"] if len(runs) > 1 else "vehicle"
+        ax.plot(run.column("x"), run.column("y"), color=f"C{i}", lw=1.4, label=label)
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=title or _title(runs[0]))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    return fig
+
+
+def cross_track(run: Run) -> Figure:
+    """Signed cross-track error against t."""
+    fig = Figure(figsize=(8, 3.5), layout="constrained")
+    ax = fig.add_subplot()
+    ax.plot(run.column("t"), run.column("error"), color="C3", lw=1.2)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set(xlabel="t [s]", ylabel="cross-track error [m]", title=_title(run))
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def steering(run: Run) -> Figure:
+    """Steering angle and steering rate against t, limits drawn."""
+    fig = Figure(figsize=(8, 5.5), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    t = run.column("t")
+    delta = run.column("delta")
+    veh = run.spec["vehicle"]
+    ts = float(run.spec["controller"]["ts"])
+    delta0 = float(run.spec["plant"]["initial"]["delta"])
+    rate = np.diff(np.concatenate([[delta0], delta])) / ts
+    top.step(t, delta, where="post", color="C0", lw=1.3, label="delta_f (applied)")
+    bottom.step(t, rate, where="post", color="C2", lw=1.3, label="d delta_f / dt")
+    for ax, lim, unit in ((top, veh["max_steer"], "rad"), (bottom, veh["max_steer_rate"],
+                                                            "rad/s")):
+        ax.axhline(lim, color="r", ls=":", lw=1.0, label=f"limit ±{lim:g} {unit}")
+        ax.axhline(-lim, color="r", ls=":", lw=1.0)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize="small")
+    top.set(ylabel="delta_f [rad]", title=_title(run))
+    bottom.set(xlabel="t [s]", ylabel="steering rate [rad/s]")
+    return fig
+
+
+def run_figures(run: Run, reference: Reference) -> dict[str, Figure]:
+    """Every figure of one run, by file stem."""
+    figs = {"steering": steering(run)}
+    if reference.kind == "signal":
+        figs["response"] = signal_response(run)
+    else:
+        t_end = run.steps * float(run.spec["controller"]["ts"])
+        drawing = reference.drawing(t_end, float(run.spec["vehicle"]["speed"]))
+        figs["path"] = path_tracking([run], drawing)
+        figs["cross_track"] = cross_track(run)
+    return figs
+
+
+def save_figure(fig: Figure, folder: Path, stem: str, *, pdf: bool = False) -> list[Path]:
+    """Save ``fig`` as ``stem.png`` (and ``stem.pdf``) in ``folder``; returns the paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / f"{stem}.png"]
+    if pdf:
+        paths.append(folder / f"{stem}.pdf")
+    for path in paths:
+        fig.savefig(path, dpi=120)
+    return paths
+
+
+def save_run_figures(run: Run, reference: Reference, run_dir: Path, *, pdf: bool = False) -> None:
+    """Write every figure of a run into ``run_dir/figures``."""
+    for stem, fig in run_figures(run, reference).items():
+        save_figure(fig, run_dir / FIGURES_DIR, stem, pdf=pdf)

@@ -1,0 +1,126 @@
+"""The closed loop: controller against the nonlinear plant. No I/O, no printing, no plots."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from rmpc_cli.controllers import Controller, build_controller, model_bicycle
+from rmpc_cli.controllers.base import STATUS_FAILED, STATUS_INACCURATE
+from rmpc_cli.disturbances import MeasurementNoise
+from rmpc_cli.plant import Bicycle, FloatArray, integrate
+from rmpc_cli.references.base import Reference
+from rmpc_cli.run import COLUMNS, Run
+from rmpc_cli.spec import ExperimentSpec, spec_to_data
+
+ProgressCallback = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class SteeringLimits:
+    """Projection of a command onto the steering (rad) and steering-rate (rad/s) limits."""
+
+    max_steer: float
+    max_rate: float
+    ts: float
+
+    def project(self, delta: float, previous: float) -> float:
+        """The applied steering angle (rad) closest to ``delta`` within both limits."""
+        step = self.max_rate * self.ts
+        clipped = min(max(delta, previous - step), previous + step)
+        return min(max(clipped, -self.max_steer), self.max_steer)
+
+
+def plant_bicycle(spec: ExperimentSpec) -> Bicycle:
+    """The simulated vehicle: nominal geometry with the spec's mismatch scales."""
+    v, p = spec.vehicle, spec.plant
+    return Bicycle(speed=v.speed * p.speed_scale, lf=v.lf, lr=v.lr * p.lr_scale)
+
+
+def step_count(spec: ExperimentSpec) -> int:
+    """Number of control steps of a resolved spec: ``round(duration / Ts)``, at least 1."""
+    duration = spec.simulation.duration
+    if duration is None:
+        raise ValueError("simulation.duration must be resolved before simulating")
+    return max(1, round(duration / spec.controller.ts))
+
+
+def simulate(
+    spec: ExperimentSpec,
+    reference: Reference,
+    on_step: ProgressCallback | None = None,
+    controller: Controller | None = None,
+) -> Run:
+    """Simulate a resolved spec in closed loop and return the logged :class:`Run`.
+
+    Row k holds the plant state at ``t_k = k Ts`` and the input applied over
+    ``[t_k, t_k + Ts)``. A non-finite state ends the run early with status ``diverged``.
+    """
+    ctrl = controller if controller is not None else build_controller(spec)
+    model = model_bicycle(spec)
+    plant = plant_bicycle(spec)
+    ts = spec.controller.ts
+    horizon = spec.controller.horizon
+    init = spec.plant.initial
+    if init is None:
+        raise ValueError("plant.initial must be resolved before simulating")
+    limits = SteeringLimits(spec.vehicle.max_steer, spec.vehicle.max_steer_rate, ts)
+    dist = spec.disturbance
+    noise = MeasurementNoise(dist.output_noise_std, list(dist.noise_on), dist.output_offset,
+                             dist.seed)
+    tracker = reference.tracker(plant.speed)
+    n_steps = step_count(spec)
+    log: dict[str, list[object]] = {name: [] for name in COLUMNS}
+
+    state: FloatArray = np.array([init.x, init.y, init.psi], dtype=float)
+    delta_prev = float(init.delta)
+    ctrl.reset(state, model.beta_from_delta(delta_prev))
+    run_status, message = "ok", ""
+    start = time.perf_counter()
+    for k in range(n_steps):
+        t = k * ts
+        measured = noise.measure(state)
+        result = ctrl.step(measured, tracker.window(t, measured, ts, horizon))
+        delta = limits.project(model.delta_from_beta(result.beta), delta_prev)
+        ctrl.applied(model.beta_from_delta(delta))
+        beta = plant.beta_from_delta(delta)
+        err = tracker.error(t, state)
+        row = (k, t, state[0], state[1], state[2], beta, delta, err.y_ref, measured[1],
+               err.error, result.solve_time_s, result.status, err.x_ref, measured[0],
+               measured[2], result.beta, result.iterations, err.progress)
+        for name, value in zip(COLUMNS, row, strict=True):
+            log[name].append(value)
+        if on_step is not None:
+            on_step(k + 1, n_steps)
+        state = integrate(plant, state, beta, ts, spec.plant.substeps, spec.plant.integrator)
+        delta_prev = delta
+        if not np.all(np.isfinite(state)):
+            run_status, message = "diverged", f"non-finite plant state after step {k}"
+            break
+    total = time.perf_counter() - start
+
+    data: dict[str, object] = {}
+    for name, values in log.items():
+        if name == "status":
+            data[name] = list(values)
+        elif name in ("step", "iterations"):
+            data[name] = np.asarray(values, dtype=np.int64)
+        else:
+            data[name] = np.asarray(values, dtype=float)
+    statuses = log["status"]
+    failures = sum(1 for s in statuses if s == STATUS_FAILED)
+    if run_status == "ok" and failures:
+        run_status = "solver_failures"
+    info = {
+        "solver": ctrl.solver_name,
+        "total_time_s": total,
+        "run_status": run_status,
+        "message": message,
+        "solver_failures": failures,
+        "solver_inaccurate": sum(1 for s in statuses if s == STATUS_INACCURATE),
+    }
+    return Run(data=data, spec=spec_to_data(spec), info=info)
+
