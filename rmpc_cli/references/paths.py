@@ -532,7 +532,7 @@ def figure_eight(radius: float = 30.0, ds: float = DEFAULT_DS) -> Path:
     if radius <= 0:
         raise ValueError("figure_eight radius must be positive")
     loop, k = 2.0 * math.pi * radius, 1.0 / radius
-    extra = 0.1
+    extra = 2.0 * loop * CLOSED_EXTRA
     return _from_curvature([_Piece(loop, k, k), _Piece(loop, -k, -k), _Piece(extra, k, k)],
                            ds, 2.0 * loop)
 
