@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -26,9 +27,19 @@ from pydantic import (
 
 from rmpc_cli.errors import SpecError
 
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+def _not_bool(value: Any) -> Any:
+    """Refuse YAML booleans where a number is expected (pydantic would read true as 1)."""
+    if isinstance(value, bool):
+        raise ValueError(f"expected a number, got a boolean ({str(value).lower()})")
+    return value
+
+
+NotBool = BeforeValidator(_not_bool)
+Positive = Annotated[float, NotBool, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, NotBool, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, NotBool, Field(allow_inf_nan=False)]
+Count = Annotated[int, NotBool, Field(ge=1, le=1000)]
 
 MODELS = ("baseline", "weight_tuning", "position", "velocity", "nmpc")
 SIGNAL_SHAPES = ("step", "sine")
@@ -46,7 +57,7 @@ class Vehicle(_Block):
     speed: Positive = Field(10.0, description="V, constant speed [m/s]")
     lf: Positive = Field(1.105, description="centre of mass to front axle [m]")
     lr: Positive = Field(1.738, description="centre of mass to rear axle [m]")
-    max_steer: Annotated[float, Field(gt=0.0, lt=math.pi / 2)] = Field(
+    max_steer: Annotated[float, NotBool, Field(gt=0.0, lt=math.pi / 2)] = Field(
         0.61, description="|delta_f| limit [rad]"
     )
     max_steer_rate: Positive = Field(0.5, description="|d delta_f / dt| limit [rad/s]")
@@ -65,7 +76,7 @@ class Plant(_Block):
     """The simulated (true) vehicle."""
 
     integrator: Literal["rk4", "euler"] = Field("rk4", description="rk4 | euler")
-    substeps: Annotated[int, Field(ge=1, le=1000)] = Field(4, description="sub-steps per sample")
+    substeps: Count = Field(4, description="sub-steps per sample")
     lr_scale: Positive = Field(1.0, description="plant l_r = vehicle.lr * lr_scale")
     speed_scale: Positive = Field(1.0, description="plant V = vehicle.speed * speed_scale")
     initial: InitialState | None = Field(
@@ -89,8 +100,8 @@ class Controller(_Block):
         description="REQUIRED: baseline | weight_tuning | position | velocity | nmpc"
     )
     ts: Positive = Field(0.2, description="sample time Ts [s]")
-    horizon: Annotated[int, Field(ge=1, le=1000)] = Field(10, description="prediction horizon p")
-    control_horizon: Annotated[int, Field(ge=1, le=1000)] = Field(
+    horizon: Count = Field(10, description="prediction horizon p")
+    control_horizon: Count = Field(
         5, description="control horizon m <= p (moves blocked after m)"
     )
     weights: Weights = Field(default_factory=Weights)  # type: ignore[arg-type]
@@ -216,7 +227,7 @@ class Disturbance(_Block):
         default_factory=lambda: ["y"],  # type: ignore[arg-type]
         description="measured outputs with noise: x, y, psi"
     )
-    seed: Annotated[int, Field(ge=0)] = Field(0, description="numpy Generator seed")
+    seed: Annotated[int, NotBool, Field(ge=0)] = Field(0, description="numpy Generator seed")
 
     @field_validator("noise_on")
     @classmethod
@@ -404,6 +415,8 @@ def _format_errors(
             msg = (f"unknown reference shape {err['input'].get('shape')!r}; choose one of "
                    + ", ".join(REFERENCE_MODELS))
             key = f"{key}.shape"
+            line = lines.get((*(str(p) for p in loc), "shape"), line)
+            where = f"{source}:{line}" if line else source
         elif kind == "union_tag_not_found":
             msg = "required key 'shape' is missing (one of " + ", ".join(REFERENCE_MODELS) + ")"
             key = f"{key}.shape"

@@ -18,10 +18,11 @@ from rmpc_cli.plant import FloatArray
 
 #: OSQP at CVXPY's default tolerances stops at max_iter on a large share of this badly scaled
 #: QP and returns inaccurate moves (SPEC.md section 1): these settings match Clarabel.
+#: (Measured here: 1e-9 makes OSQP stall at max_iter on a quarter of the steps.)
 OSQP_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-9,
-    "eps_rel": 1e-9,
-    "max_iter": 400_000,
+    "eps_abs": 1e-8,
+    "eps_rel": 1e-8,
+    "max_iter": 200_000,
     "polish": True,
     "adaptive_rho": True,
 }
@@ -180,17 +181,26 @@ class CvxpyQP:
         self.targets.value = data.targets
         self.u_prev.value = data.u_prev
 
+    def _solve(self, opts: dict[str, Any], warm: bool) -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # inaccurate results are counted, not warned
+            self.problem.solve(solver=self.name.upper(), warm_start=warm, **opts)
+
     def solve(self, data: QPData) -> QPSolution:
         """Assign and solve; a solver error or a non-optimal status is a failed solve."""
         self.assign(data)
         opts: dict[str, Any] = dict(OSQP_SETTINGS) if self.name == "osqp" else {}
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # inaccurate results are counted, not warned
-                self.problem.solve(solver=self.name.upper(), warm_start=self.warm_start,
-                                   **opts)
+            self._solve(opts, self.warm_start)
         except (cp.error.SolverError, ValueError, ArithmeticError):
-            return QPSolution(None, "failed", 0)
+            # A warm start can fail when the sparsity of the problem data changes (a
+            # parameter entry becoming exactly zero): retry once from scratch.
+            if not self.warm_start:
+                return QPSolution(None, "failed", 0)
+            try:
+                self._solve(opts, False)
+            except (cp.error.SolverError, ValueError, ArithmeticError):
+                return QPSolution(None, "failed", 0)
         status = CVXPY_STATUS.get(self.problem.status, "failed")
         stats = self.problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
