@@ -1,0 +1,13 @@
+# ISO 3888-1 double lane change at 10 m/s with the velocity controller (Ts 0.05 s, p 20, m 5).
+name: dlc_velocity
+description: "Double lane change (ISO 3888-1), velocity"
+controller:
+  model: velocity
+  ts: 0.05
+  horizon: 20
+  control_horizon: 5
+  alpha: 1.0
+reference:
+  shape: double_lane_change
+  start: 20.0
+  vehicle_width: 1.8
