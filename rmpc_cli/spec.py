@@ -44,6 +44,8 @@ Count = Annotated[int, NotBool, Field(ge=1, le=1000)]
 MODELS = ("baseline", "weight_tuning", "position", "velocity", "nmpc")
 SIGNAL_SHAPES = ("step", "sine")
 PATH_SHAPES = ("lane_change", "double_lane_change", "circle", "figure_eight", "waypoints", "track")
+#: A cross-field error names its field as "@field: message" so it is reported at that key.
+FIELD_TAG = "@"
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -125,12 +127,13 @@ class Controller(_Block):
     def _horizons(self) -> Controller:
         if self.control_horizon > self.horizon:
             raise ValueError(
-                f"control_horizon ({self.control_horizon}) must not exceed horizon"
-                f" ({self.horizon})"
+                f"{FIELD_TAG}control_horizon: control_horizon ({self.control_horizon}) must"
+                f" not exceed horizon ({self.horizon})"
             )
         if self.model == "baseline" and self.alpha != 1.0:
             raise ValueError(
-                f"baseline has alpha fixed at 1 (got {self.alpha}); use model: weight_tuning"
+                f"{FIELD_TAG}alpha: baseline has alpha fixed at 1 (got {self.alpha}); use"
+                " model: weight_tuning"
             )
         return self
 
@@ -426,6 +429,12 @@ def _format_errors(
             msg = err["msg"]
             if msg.startswith("Value error, "):
                 msg = msg[len("Value error, "):]
+            if msg.startswith(FIELD_TAG):
+                field, _, msg = msg[len(FIELD_TAG):].partition(": ")
+                loc = (*loc, field)
+                key = ".".join(str(p) for p in loc)
+                line = lines.get(tuple(str(p) for p in loc)) or line
+                where = f"{source}:{line}" if line else source
             if kind not in ("value_error",) and "input" in err and not isinstance(
                 err["input"], dict
             ):
