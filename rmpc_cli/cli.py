@@ -16,6 +16,7 @@ from typing import Annotated, Any
 import typer
 from pydantic import BaseModel
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -45,7 +46,7 @@ def guarded(debug: bool) -> Iterator[None]:
         if debug:
             traceback.print_exc()
         for line in exc.problems:
-            err.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+            err.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
     except (typer.Exit, typer.Abort, KeyboardInterrupt):
         raise
@@ -54,8 +55,8 @@ def guarded(debug: bool) -> Iterator[None]:
             traceback.print_exc()
         err.print(
             f"[bold red]internal error (a bug in rmpc {__version__}):[/] "
-            f"{type(exc).__name__}: {exc}\nPlease report it at {ISSUES_URL} with the spec and"
-            " the output of the same command with --debug.",
+            f"{type(exc).__name__}: {escape(str(exc))}\nPlease report it at {ISSUES_URL} with"
+            " the spec and the output of the same command with --debug.",
             highlight=False, soft_wrap=True,
         )
         raise typer.Exit(1) from None
@@ -134,7 +135,8 @@ def run(
                                      pdf=pdf, on_step=progress)
         finally:
             progress.close()
-        out.print(metrics_table(f"{experiment.name}: {outcome.folder}", outcome.metrics))
+        out.print(metrics_table(escape(f"{experiment.name}: {outcome.folder}"), outcome.metrics))
+        out.print(escape(f"wrote {outcome.folder}"), soft_wrap=True, highlight=False)
         status = outcome.metrics["status"]
         if status != "ok":
             message = outcome.run.info["message"]
@@ -156,7 +158,8 @@ def validate(
     with guarded(debug):
         experiment = load_spec(spec, tuple(set_ or ()))
         resolve(experiment, spec.parent)
-        out.print(f"{spec}: ok ({experiment.controller.model} on {experiment.reference.shape})")
+        out.print(escape(f"{spec}: ok ({experiment.controller.model} on "
+                         f"{experiment.reference.shape})"), soft_wrap=True)
 
 
 def _fields(model: type[BaseModel], prefix: str = "") -> Iterator[tuple[str, str, str]]:
@@ -188,20 +191,20 @@ def list_() -> None:
     table.add_column("model")
     table.add_column("what it is")
     for name, text in DESCRIPTIONS.items():
-        table.add_row(name, text)
+        table.add_row(name, escape(text))
     out.print(table)
     table = Table(title="reference.shape", header_style="bold")
     for col in ("shape", "what it is", "parameters (default) [unit]"):
-        table.add_column(col)
+        table.add_column(escape(col))
     for shape, model in REFERENCE_MODELS.items():
         params = ", ".join(f"{k} ({d}) {u}" for k, d, u in _fields(model) if k != "shape")
-        table.add_row(shape, SHAPE_DOCS[shape], params)
+        table.add_row(shape, escape(SHAPE_DOCS[shape]), escape(params))
     out.print(table)
     table = Table(title="spec keys", header_style="bold")
     for col in ("key", "default", "meaning [unit]"):
-        table.add_column(col)
+        table.add_column(escape(col))
     for key, default, text in _fields(ExperimentSpec):
-        table.add_row(key, default, text)
+        table.add_row(key, escape(default), escape(text))
     out.print(table)
 
 
@@ -230,3 +233,184 @@ def plot(
 def main() -> None:
     """Console-script entry point."""
     app()
+
+
+# --------------------------------------------------------------------------- sweeps, reports
+
+
+class SweepProgress:
+    """Rich progress bar on stderr: runs done, runs failed, elapsed and ETA."""
+
+    def __init__(self, label: str) -> None:
+        from rich.progress import TimeElapsedColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
+                            TextColumn("{task.completed}/{task.total} runs"),
+                            TextColumn("[red]{task.fields[failed]} failed"),
+                            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                            console=err)
+        self.task = self.bar.add_task(label, total=None, failed=0)
+
+    def __enter__(self) -> SweepProgress:
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.stop()
+
+    def __call__(self, done: int, failed: int, total: int) -> None:
+        self.bar.update(self.task, completed=done, total=total, failed=failed)
+
+
+def _interrupted() -> typer.Exit:
+    err.print("[yellow]interrupted:[/] pending runs cancelled; finished runs are on disk "
+              "(continue with --resume)")
+    return typer.Exit(130)
+
+
+WorkersOpt = Annotated[int | None, typer.Option(
+    "--workers", help="Local worker processes (default: the number of cores; 1 = in-process).")]
+
+
+@app.command()
+def sweep(
+    params: Annotated[list[str], typer.Argument(
+        help="Swept parameters: alpha, horizon, control_horizon, ts, noise, seed, model, or "
+             "any dotted key. Several make a grid.")],
+    spec: Annotated[Path | None, typer.Option(
+        "--spec", help="Base experiment spec (default: the paper's Fig. 2 step).")] = None,
+    values: Annotated[list[str] | None, typer.Option(
+        "--values", help="Values, once per PARAM in order: 0.5,1,2.8 | a:b (integers) | "
+                         "a:b:n (n evenly spaced). Default: the spec's sweep: block.")] = None,
+    workers: WorkersOpt = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Dask scheduler address (tcp://host:8786); needs rmpc[dask].")
+    ] = None,
+    resume: Annotated[bool, typer.Option(
+        "--resume", help="Skip runs whose folder is complete with the same resolved spec.")
+    ] = False,
+    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip all figures.")] = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Sweep parameters over a grid: run folders, summary.csv and figures."""
+    from rmpc_cli import sweep as sw
+    from rmpc_cli.executors import Executor, default_workers
+
+    try:
+        with guarded(debug):
+            data, base_dir, source = sw.load_base(spec)
+            block = data.get("sweep") if isinstance(data.get("sweep"), dict) else {}
+            grid = sw.plan(data, base_dir, sw.build_params(params, values, block or {}, source),
+                           out_dir, source)
+            executor = Executor(workers or default_workers(), scheduler)
+            with SweepProgress(f"sweep {grid.name}") as progress, executor:
+                sw.execute_plans([grid], out_dir, executor, resume=resume,
+                                 plots=not no_plots, on_progress=progress)
+            summary = sw.write_summary(grid, out_dir)
+            if not no_plots:
+                sw.sweep_figures(grid, out_dir)
+            _print_sweep(grid)
+            out.print(f"summary: {summary}")
+            failed = [r for r in grid.rows if r["status"] == "error"]
+            if failed:
+                err.print(f"[bold red]error:[/] {len(failed)} of {len(grid.rows)} runs raised "
+                          f"(status error in {summary}); first: {_esc(failed[0]['error'])}",
+                          highlight=False, soft_wrap=True)
+                raise typer.Exit(1)
+    except KeyboardInterrupt:
+        raise _interrupted() from None
+
+
+def _print_sweep(grid: Any) -> None:
+    table = Table(title=f"{grid.name}: {len(grid.rows)} runs", header_style="bold")
+    names = [p.name for p in grid.params]
+    for col in ("run_id", *names, "status", "ssd_m2", "rms_error_m", "time_per_iteration_s"):
+        table.add_column(col, justify="left" if col in ("run_id", "status") else "right")
+    for row in grid.rows:
+        cells = [row["run_id"], *(_short_value(row[n]) for n in names), row["status"]]
+        for key in ("ssd_m2", "rms_error_m", "time_per_iteration_s"):
+            value = row.get(key)
+            cells.append(f"{value:.4g}" if isinstance(value, int | float) else "")
+        table.add_row(*cells)
+    out.print(table)
+
+
+report_app = typer.Typer(help="Tables from results folders (the paper's Table 2).",
+                         no_args_is_help=True)
+app.add_typer(report_app, name="report")
+
+
+@report_app.command("table")
+def report_table(
+    results: Annotated[list[Path] | None, typer.Argument(
+        help="Results folders or run folders (default: results/).")] = None,
+    paper: Annotated[bool | None, typer.Option(
+        "--paper/--no-paper", help="Add the paper's Table 2 values and our/paper ratios "
+                                   "(default: on when the results hold a paper experiment).",
+        show_default=False)] = None,
+    fmt: Annotated[str, typer.Option("--format", help="rich | csv | md | latex")] = "rich",
+    output: Annotated[Path | None, typer.Option("--output", help="Write to this file.")] = None,
+    debug: DebugOpt = False,
+) -> None:
+    """Table 2: SSD, time per iteration and total time per controller (or swept value)."""
+    from rmpc_cli import report as rp
+    from rmpc_cli.results import atomic_write_text
+
+    with guarded(debug):
+        if fmt not in rp.FORMATS:
+            raise UserError(f"--format {fmt!r}: choose one of {', '.join(rp.FORMATS)}")
+        records = rp.collect(results or [Path("results")])
+        if not records:
+            raise UserError(f"{', '.join(map(str, results or [Path('results')]))}: no run folders "
+                            "found (run `rmpc run` or `rmpc sweep` first)")
+        with_paper = rp.wants_paper(records) if paper is None else paper
+        entries = rp.build_entries(records, with_paper)
+        if output is not None:
+            try:
+                atomic_write_text(output, rp.render(entries, fmt, with_paper))
+            except OSError as exc:
+                raise UserError(f"{output}: cannot write: {exc}") from None
+            out.print(f"table written to {output}")
+        elif fmt == "rich":
+            out.print(rp.to_rich(entries, with_paper))
+        else:
+            typer.echo(rp.render(entries, fmt, with_paper), nl=False)
+
+
+@app.command()
+def reproduce(
+    quick: Annotated[bool, typer.Option(
+        "--quick", help="Cap every duration at 5 s (for CI; numbers not comparable).")] = False,
+    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    workers: WorkersOpt = None,
+    debug: DebugOpt = False,
+) -> None:
+    """Run every experiments/paper/*.yaml, then write results/report/."""
+    from rmpc_cli.executors import Executor, default_workers
+    from rmpc_cli.reproduce import reproduce as run_all
+
+    try:
+        with guarded(debug):
+            executor = Executor(workers or default_workers())
+            with SweepProgress("reproduce") as progress, executor:
+                plans, report = run_all(Path.cwd(), out_dir, executor, quick=quick,
+                                        on_progress=progress)
+            out.print(f"report: {report / 'REPORT.md'}")
+            failed = [r for pl in plans for r in pl.rows if r["status"] == "error"]
+            if failed:
+                err.print(f"[bold red]error:[/] {len(failed)} runs raised; first: "
+                          f"{_esc(failed[0]['error'])}", highlight=False, soft_wrap=True)
+                raise typer.Exit(1)
+    except KeyboardInterrupt:
+        raise _interrupted() from None
+
+
+def _short_value(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _esc(text: str) -> str:
+    from rich.markup import escape as escape_markup
+
+    return escape_markup(text)

@@ -127,3 +127,74 @@ def save_run_figures(run: Run, reference: Reference, run_dir: Path, *, pdf: bool
     """Write every figure of a run into ``run_dir/figures``."""
     for stem, fig in run_figures(run, reference).items():
         save_figure(fig, run_dir / FIGURES_DIR, stem, pdf=pdf)
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+def sweep_overlay(runs: Sequence[tuple[str, Run]], drawing: Drawing | None = None,
+                  title: str = "") -> Figure:
+    """One line per swept value: y vs t for signals (Fig. 2 style), x-y for paths.
+
+    Parameters
+    ----------
+    runs : sequence of (label, Run)
+        The sweep's runs in grid order, each with its legend label (``alpha=0.5``).
+    drawing : Drawing or None
+        The path to draw under the runs; None for a signal reference.
+    title : str
+        Figure title.
+    """
+    fig = Figure(figsize=(9, 5.5), layout="constrained")
+    ax = fig.add_subplot()
+    cmap = mpl.colormaps["viridis"]
+    n = max(len(runs) - 1, 1)
+    if drawing is None and runs:
+        first = runs[0][1]
+        ax.plot(first.column("t"), first.column("y_ref"), "k--", lw=1.2, label="reference")
+    elif drawing is not None:
+        _draw_reference(ax, drawing)
+    for i, (label, run) in enumerate(runs):
+        color = cmap(i / n) if len(runs) > 1 else "C0"
+        if drawing is None:
+            ax.plot(run.column("t"), run.column("y"), color=color, lw=1.4, label=label)
+        else:
+            ax.plot(run.column("x"), run.column("y"), color=color, lw=1.4, label=label)
+    if drawing is None:
+        ax.set(xlabel="t [s]", ylabel="y [m]", title=title)
+    else:
+        ax.set(xlabel="x [m]", ylabel="y [m]", title=title)
+        ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small", ncol=2 if len(runs) > 8 else 1)
+    return fig
+
+
+def metric_vs_parameter(x: Sequence[object], series: dict[str, list[float]], xlabel: str,
+                        ylabel: str, title: str = "", categorical: bool = False) -> Figure:
+    """A metric against the swept parameter: one line per value of the other parameters.
+
+    Parameters
+    ----------
+    x : sequence
+        Values of the first swept parameter (numbers, or labels when ``categorical``).
+    series : dict
+        Line label -> metric values, one per entry of ``x`` (NaN for a failed run).
+    xlabel, ylabel, title : str
+        Axis labels and title.
+    categorical : bool
+        Place ``x`` at equal spacing and label the ticks (e.g. controller models).
+    """
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    positions = np.arange(len(x), dtype=float) if categorical else np.asarray(x, dtype=float)
+    for i, (label, values) in enumerate(series.items()):
+        ax.plot(positions, np.asarray(values, dtype=float), "o-", color=f"C{i % 10}", lw=1.3,
+                ms=4, label=label)
+    if categorical:
+        ax.set_xticks(positions, [str(v) for v in x])
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    if len(series) > 1:
+        ax.legend(loc="best", fontsize="small")
+    return fig

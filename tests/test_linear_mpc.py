@@ -82,7 +82,8 @@ def test_active_rate_limit_changes_the_solution() -> None:
     for qp in (CondensedQP(structure(p, m, 10.0, 0.0, 0.0, 0.1, lim)),
                CvxpyQP(structure(p, m, 10.0, 0.0, 0.0, 0.1, lim), "clarabel")):
         bound = qp.solve(data)
-        assert free.u is not None and bound.u is not None
+        assert free.u is not None
+        assert bound.u is not None
         assert abs(free.u[0]) > 2 * lim.dbeta_max  # unconstrained would move further
         assert bound.u[0] == pytest.approx(lim.dbeta_max, abs=1e-7)
         moves = np.diff(np.concatenate([[0.0], bound.u]))

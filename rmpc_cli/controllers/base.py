@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rmpc_cli.controllers.condensed import CondensedQP
 from rmpc_cli.controllers.qp import QPData, QPSolution, QPSolver
 from rmpc_cli.plant import Bicycle, FloatArray
 from rmpc_cli.references.base import Window, unwrap_near
@@ -184,33 +185,53 @@ class HorizonController(Controller):
 
     def output_rows(self, measured: FloatArray, window: Window) -> tuple[FloatArray, FloatArray]:
         """Lateral-error rows ``C`` (p, n) and targets ``r`` (p, 2) = (lateral, heading)."""
-        n, j = self.state_dim, self.pos_index
+        j = self.pos_index
         th = unwrap_near(window.headings, float(measured[2]))
-        normal = np.column_stack([-np.sin(th), np.cos(th)])
-        rows = np.zeros((self.p, n))
-        rows[:, j : j + 2] = normal
-        local = window.points - measured[:2]
-        targets = np.column_stack([np.einsum("ij,ij->i", normal, local), th])
+        nx = -np.sin(th)
+        ny = np.cos(th)
+        rows = np.zeros((self.p, self.state_dim))
+        rows[:, j] = nx
+        rows[:, j + 1] = ny
+        targets = np.empty((self.p, 2))
+        targets[:, 0] = (nx * (window.points[:, 0] - measured[0])
+                         + ny * (window.points[:, 1] - measured[1]))
+        targets[:, 1] = th
         return rows, targets
+
+    def qp_data(self, measured: FloatArray, window: Window) -> QPData:
+        """The step's generic problem data: :meth:`horizon_data` and :meth:`output_rows`."""
+        a, b, c, z0 = self.horizon_data(measured)
+        rows, targets = self.output_rows(measured, window)
+        return QPData(a=a, b=b, c=c, z0=z0, rows=rows, targets=targets, u_prev=self.u_prev)
+
+    def condensed_matrices(self, measured: FloatArray, window: Window,
+                           solver: CondensedQP) -> tuple[FloatArray, FloatArray]:
+        """Condensed ``(H, f)`` of this step for ``solver`` (same side effects as
+        :meth:`horizon_data`). Generic here; the controllers override it with a
+        structure-exploiting build of the same matrices."""
+        return solver.matrices(self.qp_data(measured, window))
 
     def step(self, measured: FloatArray, window: Window) -> StepResult:
         start = time.perf_counter()
-        a, b, c, z0 = self.horizon_data(measured)
-        rows, targets = self.output_rows(measured, window)
-        data = QPData(a=a, b=b, c=c, z0=z0, rows=rows, targets=targets, u_prev=self.u_prev)
-        solution = self.solver.solve(data)
+        solver = self.solver
+        if type(solver) is CondensedQP:
+            # fast path: (H, f) built directly, no QPData (same problem, see condensed.py)
+            hess, grad = self.condensed_matrices(measured, window, solver)
+            solution = solver.solve_matrices(hess, grad, self.u_prev)
+        else:
+            solution = solver.solve(self.qp_data(measured, window))
         beta, status = self._accept(solution)
         elapsed = time.perf_counter() - start
         return StepResult(beta, status, solution.iterations, elapsed)
 
     def _accept(self, solution: QPSolution) -> tuple[float, str]:
-        usable = solution.u is not None and bool(np.all(np.isfinite(solution.u)))
-        if usable and solution.u is not None:
-            self._plan = solution.u
+        u = solution.u
+        if u is not None and all(map(math.isfinite, u.tolist())):
+            self._plan = u
             self._plan_age = 0
             self.after_solve(solution)
             status = STATUS_OK if solution.status == STATUS_OK else STATUS_INACCURATE
-            return float(solution.u[0]), status
+            return float(u[0]), status
         # No usable solution: apply the next move of the previous plan, or hold the input.
         self._plan_age += 1
         if self._plan is not None and self._plan_age < len(self._plan):

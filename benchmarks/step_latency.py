@@ -1,0 +1,163 @@
+"""Per-step controller latency: fast path (condensed + DAQP) against the CVXPY path.
+
+The latency is what :meth:`HorizonController.step` times and the run logs as
+``solve_time_s``: model update + QP build + solve, measured with ``time.perf_counter`` over
+closed-loop steps after a warm-up. Run ``python benchmarks/step_latency.py [--steps N]
+[--quick] [--reference sine|track]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cvxpy
+import daqp  # noqa: F401  (its version is printed)
+import numpy as np
+
+from rmpc_cli.experiment import resolve, run_experiment
+from rmpc_cli.simulate import simulate
+from rmpc_cli.spec import ExperimentSpec, validate_data
+
+CONTROLLERS: dict[str, dict[str, Any]] = {
+    "baseline": {"model": "baseline"},
+    "weight_tuning": {"model": "weight_tuning", "alpha": 2.8},
+    "position/current": {"model": "position", "linearize": "current"},
+    "position/trajectory": {"model": "position", "linearize": "trajectory"},
+    "velocity": {"model": "velocity"},
+}
+LTV = ("position/current", "position/trajectory", "velocity")
+TS = 0.05
+WARMUP = 50
+TARGET_MEDIAN_US = 100.0
+TARGET_P95_US = 300.0
+TARGET_TOTAL_S = 0.2
+
+
+def spec_for(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
+             ) -> ExperimentSpec:
+    return validate_data({
+        "name": "bench",
+        "controller": {**CONTROLLERS[name], "ts": TS, "horizon": horizon,
+                       "control_horizon": 5, "solver": solver},
+        "reference": {"shape": reference},
+        "simulation": {"duration": steps * TS},
+    })
+
+
+def latencies(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
+              ) -> np.ndarray:
+    """Per-step solve_time_s (us) of a closed loop, warm-up dropped."""
+    resolved = resolve(spec_for(name, reference, solver, steps + WARMUP, horizon), Path())
+    run = simulate(resolved.spec, resolved.reference)
+    times = np.asarray(run.data["solve_time_s"], dtype=float)[WARMUP:]
+    return times * 1e6
+
+
+def stats(us: np.ndarray) -> tuple[float, float, float]:
+    return float(np.median(us)), float(np.percentile(us, 95)), float(np.max(us))
+
+
+def table(title: str, header: list[str], rows: list[list[str]]) -> None:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    print(f"\n{title}")
+
+    def fmt(cells: list[str]) -> str:
+        return "  ".join(c.rjust(w) if i else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+
+    line = fmt(header)
+    print(line)
+    print("-" * len(line))
+    for r in rows:
+        print(fmt(r))
+
+
+def machine() -> None:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        load = " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        load = "?"
+    from importlib.metadata import version
+    print(f"platform: {platform.platform()}  python {platform.python_version()}")
+    print(f"cpu: {cpu}  ({len(__import__('os').sched_getaffinity(0))} cores usable, "
+          f"load avg {load})")
+    print(f"numpy {np.__version__}  daqp {version('daqp')}  cvxpy {cvxpy.__version__}  "
+          f"clarabel {version('clarabel')}  osqp {version('osqp')}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=1000, help="fast-path steps per controller")
+    ap.add_argument("--cvxpy-steps", type=int, default=200, help="CVXPY steps per controller")
+    ap.add_argument("--quick", action="store_true", help="few steps (smoke run)")
+    ap.add_argument("--reference", default="sine", choices=["sine", "track"])
+    args = ap.parse_args(argv)
+    steps, cvx_steps = args.steps, args.cvxpy_steps
+    if args.quick:
+        steps, cvx_steps = min(steps, 200), min(cvx_steps, 30)
+    ref = args.reference
+    t_start = time.perf_counter()
+    machine()
+    print(f"p = 20, m = 5, Ts = {TS}, reference {ref}; {steps} fast steps, {cvx_steps} CVXPY"
+          f" steps per controller after {WARMUP} warm-up steps; times in us")
+
+    rows = []
+    met = True
+    for name in CONTROLLERS:
+        fast = stats(latencies(name, ref, "daqp", steps))
+        osqp = stats(latencies(name, ref, "osqp", cvx_steps))
+        clar = stats(latencies(name, ref, "clarabel", cvx_steps))
+        ok = fast[0] <= TARGET_MEDIAN_US and fast[1] <= TARGET_P95_US
+        met &= ok
+        rows.append([name, *(f"{v:.0f}" for v in fast), *(f"{v:.0f}" for v in osqp[:2]),
+                     *(f"{v:.0f}" for v in clar[:2]), f"{osqp[0] / fast[0]:.0f}x",
+                     f"{clar[0] / fast[0]:.0f}x", "yes" if ok else "NO"])
+    table("Per-step latency (model update + QP build + solve)",
+          ["controller", "daqp med", "p95", "max", "osqp med", "p95", "clarabel med", "p95",
+           "osqp/daqp", "clar/daqp", "target"], rows)
+
+    scale_rows = []
+    for p in (10, 20, 40, 80):
+        row = [str(p)]
+        for name in CONTROLLERS:
+            fast = stats(latencies(name, ref, "daqp", max(steps // 4, 100), p))
+            row.append(f"{fast[0]:.0f}/{fast[1]:.0f}")
+        clar = stats(latencies("position/trajectory", ref, "clarabel",
+                               max(cvx_steps // 4, 20), p))
+        row.append(f"{clar[0]:.0f}/{clar[1]:.0f}")
+        scale_rows.append(row)
+    table("Scaling over p (m = 5): fast path median/p95 us; last column CVXPY+Clarabel",
+          ["p", *CONTROLLERS, "pos/traj clarabel"], scale_rows)
+
+    run_rows = []
+    for name in CONTROLLERS:
+        out = run_experiment(spec_for(name, ref, "daqp", 1000), Path(), None, plots=False)
+        total = float(out.run.info["total_time_s"])
+        solve = float(np.sum(np.asarray(out.run.data["solve_time_s"], dtype=float)))
+        ok = total <= TARGET_TOTAL_S
+        if name in LTV:
+            met &= ok
+        run_rows.append([name, f"{total:.3f}", f"{solve:.3f}", f"{total - solve:.3f}",
+                         ("yes" if ok else "NO") if name in LTV else "-"])
+    table("Whole 1000-step closed loop (plots off): total_time_s, of which controller steps",
+          ["controller", "total s", "steps s", "rest s", "<= 0.2 s"], run_rows)
+    print(f"\nall targets met: {'yes' if met else 'NO'}   "
+          f"(benchmark wall time {time.perf_counter() - t_start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,12 @@
+# Paper Table 2 / Figs. 8-9: the weight_tuning controller on the complete trajectory ('track',
+# our documented stand-in for the paper's Fig. 9 path), revised settings Ts 0.05 s, p 20, m 5.
+name: table2_weight_tuning
+description: "Table 2: weight_tuning on the track (Ts 0.05, p 20, m 5), no disturbance"
+controller:
+  model: weight_tuning
+  ts: 0.05
+  horizon: 20
+  control_horizon: 5
+  alpha: 2.8
+reference:
+  shape: track

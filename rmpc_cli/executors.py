@@ -1,0 +1,210 @@
+"""Where sweep runs are computed: in-process, local worker processes, or a Dask cluster.
+
+Workers only compute: each task gets plain data (a validated, unresolved spec mapping and the
+folder its files are relative to) and returns a :class:`TaskResult` (the run's arrays, its
+metrics and, on request, its figures as PNG bytes). The parent process writes every file, so
+Dask workers need no shared disk, and neither worker identity nor completion order can change
+a result: the simulation is deterministic and results are keyed by task index.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import multiprocessing
+import os
+import signal
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing.context import BaseContext
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from rmpc_cli.errors import UserError
+from rmpc_cli.run import Run
+
+#: tracking metrics that must be finite for a run with status ``ok``
+FINITE_METRICS = ("ssd_m2", "rms_error_m", "max_abs_error_m")
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run to compute: an unresolved, validated spec mapping and its base folder."""
+
+    index: int
+    spec_data: dict[str, Any]
+    base_dir: str
+    figures: bool = False
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """What a worker returns: the run and its metrics, or the error that stopped it."""
+
+    index: int
+    run: Run | None = None
+    metrics: dict[str, Any] | None = None
+    error: str = ""
+    figures: dict[str, bytes] = field(default_factory=dict)
+
+
+def compute(task: Task) -> TaskResult:
+    """Resolve, simulate and measure one task; never raises for a failing run.
+
+    An exception in the run, or a non-finite tracking metric on a run that reports ``ok``,
+    becomes a result with ``error`` set (the sweep records it and goes on).
+    """
+    from rmpc_cli.experiment import execute, resolve
+    from rmpc_cli.spec import validate_data
+
+    try:
+        resolved = resolve(validate_data(task.spec_data), Path(task.base_dir))
+        run, metrics = execute(resolved)
+        if metrics.get("status") == "ok":
+            for key in FINITE_METRICS:
+                value = metrics.get(key)
+                if not isinstance(value, int | float) or not math.isfinite(value):
+                    return TaskResult(task.index, error=f"non-finite metric {key}: {value!r}")
+        figures: dict[str, bytes] = {}
+        if task.figures:
+            from rmpc_cli.plots import run_figures
+
+            for stem, fig in run_figures(run, resolved.reference).items():
+                buf = io.BytesIO()
+                fig.savefig(buf, format="png", dpi=120)
+                figures[stem] = buf.getvalue()
+        return TaskResult(task.index, run=run, metrics=metrics, figures=figures)
+    except Exception as exc:  # failure isolation: any error of one run is recorded
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        return TaskResult(task.index, error=f"{type(exc).__name__}: {text}".rstrip(": "))
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C is the parent's to handle (no worker tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+#: modules the fork server imports once, so that forked workers start warm
+PRELOAD = ["rmpc_cli.executors", "rmpc_cli.experiment"]
+
+
+def pool_context() -> BaseContext:
+    """``forkserver`` where available (workers fork from a clean, single-threaded server that
+    has imported rmpc once), else ``spawn``. Never plain ``fork``: the parent runs threads
+    (the progress bar), and forking a threaded process can deadlock."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def default_workers() -> int:
+    """Default number of local worker processes: the machine's cores."""
+    return os.cpu_count() or 1
+
+
+class Executor:
+    """Compute tasks and yield their results as they finish.
+
+    Parameters
+    ----------
+    workers : int
+        1 computes in this process (no pool); more uses a process pool (see
+        :func:`pool_context`).
+    scheduler : str or None
+        Address of a Dask scheduler (``tcp://host:8786``); overrides ``workers``.
+
+    Use as a context manager: leaving it early (an exception, Ctrl-C) cancels pending work
+    and stops the local worker processes.
+    """
+
+    def __init__(self, workers: int = 1, scheduler: str | None = None) -> None:
+        if workers < 1:
+            raise UserError(f"--workers: must be at least 1 (got {workers})")
+        self.workers = workers
+        self.scheduler = scheduler
+        self._pool: ProcessPoolExecutor | None = None
+        self._client: Any = None
+        self._futures: list[Any] = []
+
+    def __enter__(self) -> Executor:
+        if self.scheduler is not None:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise UserError(
+                    '--scheduler needs Dask: pip install "rmpc[dask]"') from None
+            try:
+                self._client = Client(self.scheduler, timeout="10s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise UserError(
+                    f"--scheduler {self.scheduler}: cannot connect: {exc}") from None
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close(cancel=kind is not None)
+
+    def close(self, cancel: bool = False) -> None:
+        """Release the pool or the Dask client (cancelling unfinished tasks if asked)."""
+        if self._pool is not None:
+            pool, self._pool = self._pool, None
+            if cancel:
+                processes = list((getattr(pool, "_processes", None) or {}).values())
+                pool.shutdown(wait=False, cancel_futures=True)
+                for proc in processes:
+                    if proc.is_alive():
+                        proc.terminate()
+                for proc in processes:
+                    proc.join(timeout=5)
+            else:
+                pool.shutdown(wait=True)
+        if self._client is not None:
+            client, self._client = self._client, None
+            if cancel and self._futures:
+                client.cancel(self._futures)
+            client.close()
+        self._futures = []
+
+    def run(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
+        """Yield one :class:`TaskResult` per task, in completion order."""
+        if not tasks:
+            return
+        if self._client is not None:
+            yield from self._run_dask(tasks)
+        elif self.workers == 1 or len(tasks) == 1:
+            for task in tasks:
+                yield compute(task)
+        else:
+            yield from self._run_pool(tasks)
+
+    def _run_pool(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
+        self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)),
+                                         mp_context=pool_context(),
+                                         initializer=_ignore_sigint)
+        pending: dict[Future[TaskResult], int] = {
+            self._pool.submit(compute, task): task.index for task in tasks}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                index = pending.pop(future)
+                try:
+                    yield future.result()
+                except Exception as exc:  # e.g. a worker process died
+                    yield TaskResult(index, error=f"worker failed: {type(exc).__name__}: {exc}")
+
+    def _run_dask(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
+        from distributed import as_completed
+
+        futures = [self._client.submit(compute, task, pure=False) for task in tasks]
+        self._futures = futures
+        index = {future.key: task.index for future, task in zip(futures, tasks, strict=True)}
+        for future in as_completed(futures):
+            try:
+                yield future.result()
+            except Exception as exc:
+                yield TaskResult(index[future.key],
+                                 error=f"worker failed: {type(exc).__name__}: {exc}")

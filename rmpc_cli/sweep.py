@@ -1,0 +1,462 @@
+"""Parameter sweeps (SPEC.md sections 5, 7 and 10): grid expansion, execution, summary.csv.
+
+A sweep is a grid of points: every point is the base spec with some dotted keys set. Every
+point is validated and resolved before anything runs (a bad value: :class:`SpecError`,
+nothing written). Points are computed by an :class:`~rmpc_cli.executors.Executor` (in-process,
+local processes or Dask); this process writes every run folder, ``summary.csv`` (rows in
+grid order) and the sweep figures. A point keeps the spec's seed unless ``seed`` is swept, so
+runs differ only by what was swept (common random numbers).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import itertools
+import math
+import os
+import re
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rmpc_cli.errors import SpecError, UserError
+from rmpc_cli.executors import Executor, Task
+from rmpc_cli.experiment import Resolved, resolve, write_outcome
+from rmpc_cli.metrics import METRIC_KEYS
+from rmpc_cli.results import (
+    FIGURES_DIR,
+    METRICS_FILE,
+    SPEC_FILE,
+    atomic_write_text,
+    is_complete,
+    run_id,
+)
+from rmpc_cli.run import Run
+from rmpc_cli.spec import (
+    parse_yaml,
+    read_spec_file,
+    set_dotted,
+    spec_to_data,
+    validate_data,
+)
+
+#: sweep parameter aliases (SPEC.md section 9)
+ALIASES = {
+    "alpha": "controller.alpha",
+    "horizon": "controller.horizon",
+    "control_horizon": "controller.control_horizon",
+    "ts": "controller.ts",
+    "noise": "disturbance.output_noise_std",
+    "seed": "disturbance.seed",
+    "model": "controller.model",
+}
+SUMMARY_FILE = "summary.csv"
+#: the metrics drawn against the swept parameter
+MAIN_METRICS = ("ssd_m2", "rms_error_m", "time_per_iteration_s")
+#: summary.csv columns that measure wall time (they differ between otherwise equal runs)
+TIMING_COLUMNS = ("time_per_iteration_s", "median_step_s", "p95_step_s", "max_step_s",
+                  "first_step_s", "total_time_s", "realtime_factor")
+DEFAULT_SPEC = "fig2_step_alpha.yaml"
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+_INT = re.compile(r"^[+-]?\d+$")
+
+ProgressFn = Callable[[int, int, int], None]
+
+
+# --------------------------------------------------------------------------- values
+
+def dotted_key(param: str) -> str:
+    """The dotted spec key of a sweep parameter (an alias or a dotted key)."""
+    return ALIASES.get(param, param)
+
+
+def _scalar(text: str) -> Any:
+    text = text.strip()
+    if _INT.match(text):
+        return int(text)
+    if _NUMBER.match(text):
+        return float(text)
+    return text
+
+
+def parse_values(text: str) -> list[Any]:
+    """Parse a ``--values`` argument.
+
+    ``0.5,1,2.8`` is a list (integral text gives ints, other numbers floats, anything else
+    stays a string, e.g. model names); ``a:b`` the integers a..b inclusive; ``a:b:n`` n
+    evenly spaced values from a to b inclusive (ints when a, b and every step are integral).
+
+    Raises
+    ------
+    UserError
+        On an empty item or a malformed range.
+    """
+    text = text.strip()
+    if ":" in text and "," not in text:
+        parts = [p.strip() for p in text.split(":")]
+        if len(parts) == 2:
+            if not all(_INT.match(p) for p in parts):
+                raise UserError(f"--values {text!r}: a:b needs integers (a:b:n for floats)")
+            a, b = int(parts[0]), int(parts[1])
+            if a > b:
+                raise UserError(f"--values {text!r}: a:b needs a <= b")
+            return list(range(a, b + 1))
+        if len(parts) == 3:
+            if not (_NUMBER.match(parts[0]) and _NUMBER.match(parts[1])
+                    and _INT.match(parts[2])):
+                raise UserError(f"--values {text!r}: a:b:n needs numbers a, b and a count n")
+            n = int(parts[2])
+            if n < 1 or (n == 1 and float(parts[0]) != float(parts[1])):
+                raise UserError(f"--values {text!r}: n must be at least 2 (or 1 with a == b)")
+            lo, hi = float(parts[0]), float(parts[1])
+            values = [float(v) for v in np.linspace(lo, hi, n)]
+            integral = (_INT.match(parts[0]) and _INT.match(parts[1])
+                        and (n == 1 or (int(parts[1]) - int(parts[0])) % (n - 1) == 0))
+            return [round(v) for v in values] if integral else values
+        raise UserError(f"--values {text!r}: expected a list 0.5,1,2.8, a:b or a:b:n")
+    items = text.split(",")
+    if any(not item.strip() for item in items):
+        raise UserError(f"--values {text!r}: empty item in the list")
+    return [_scalar(item) for item in items]
+
+
+@dataclass(frozen=True)
+class SweepParam:
+    """A swept parameter: its name as typed, its dotted key and its values."""
+
+    name: str
+    key: str
+    values: list[Any]
+
+
+def build_params(params: Sequence[str], values: Sequence[str] | None,
+                 sweep_block: dict[str, list[Any]], source: str) -> list[SweepParam]:
+    """Pair each PARAM with its values: from ``--values`` (in order) or the spec's block."""
+    if len(set(map(dotted_key, params))) != len(params):
+        raise UserError(f"sweep parameters {list(params)}: a parameter is given twice")
+    if values:
+        if len(values) != len(params):
+            raise UserError(f"--values: given {len(values)} times for {len(params)} "
+                            f"parameter(s); give it once per PARAM, in order")
+        return [SweepParam(p, dotted_key(p), parse_values(v))
+                for p, v in zip(params, values, strict=True)]
+    out = []
+    for param in params:
+        key = dotted_key(param)
+        found = [v for k, v in sweep_block.items() if dotted_key(k) == key]
+        if not found:
+            raise UserError(f"{source}: sweep.{param}: no values for {param!r} (give "
+                            f"--values or a 'sweep: {{{param}: [...]}}' block in the spec)")
+        out.append(SweepParam(param, key, list(found[0])))
+    return out
+
+
+# --------------------------------------------------------------------------- planning
+
+@dataclass(frozen=True)
+class Point:
+    """One grid point: its labels (PARAM as typed -> value), data, resolution and folder."""
+
+    index: int
+    labels: dict[str, Any]
+    swept: dict[str, Any]
+    data: dict[str, Any]
+    resolved: Resolved
+    folder: Path
+
+
+@dataclass
+class Plan:
+    """One experiment's grid (a single point when nothing is swept)."""
+
+    name: str
+    params: list[SweepParam]
+    points: list[Point]
+    base_dir: Path
+    is_sweep: bool = True
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    runs: dict[int, Run] = field(default_factory=dict)
+
+
+def default_spec_text() -> str:
+    """The packaged copy of the paper's Fig. 2 step experiment (``rmpc sweep`` default)."""
+    return resources.files("rmpc_cli").joinpath("data", DEFAULT_SPEC).read_text("utf-8")
+
+
+def load_base(spec: Path | None) -> tuple[dict[str, Any], Path, str]:
+    """The base spec mapping, its folder and its name for messages."""
+    if spec is None:
+        source = f"(packaged {DEFAULT_SPEC})"
+        return parse_yaml(default_spec_text(), source), Path.cwd(), source
+    data, _ = read_spec_file(spec)
+    return data, spec.parent, str(spec)
+
+
+def _label_text(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def point_label(labels: dict[str, Any]) -> str:
+    """``alpha=0.5, horizon=10`` for a point's labels."""
+    return ", ".join(f"{k}={_label_text(v)}" for k, v in labels.items())
+
+
+def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out_root: Path,
+         source: str, duration_cap: float | None = None, is_sweep: bool = True) -> Plan:
+    """Expand the grid (cartesian product, first PARAM slowest) and validate every point.
+
+    Raises
+    ------
+    SpecError
+        One line per bad point (its values and the problem); nothing has run.
+    """
+    problems: list[str] = []
+    points: list[Point] = []
+    combos = itertools.product(*(p.values for p in params)) if params else [()]
+    for index, combo in enumerate(combos):
+        labels = {p.name: v for p, v in zip(params, combo, strict=True)}
+        swept = {p.key: v for p, v in zip(params, combo, strict=True)}
+        point_data = data
+        for key, value in swept.items():
+            point_data = set_dotted(point_data, key, value)
+        where = f"{source} [{point_label(labels)}]" if labels else source
+        try:
+            spec = validate_data(point_data, where)
+            resolved = resolve(spec, base_dir)
+            duration = resolved.spec.simulation.duration
+            if duration_cap is not None and duration is not None and duration > duration_cap:
+                point_data = set_dotted(point_data, "simulation.duration", duration_cap)
+                spec = validate_data(point_data, where)
+                resolved = resolve(spec, base_dir)
+        except UserError as exc:
+            problems.extend(line if line.startswith(where) else f"{where}: {line}"
+                            for line in exc.problems)
+            continue
+        folder = out_root / spec.name / run_id(resolved.data, swept or None)
+        points.append(Point(index, labels, swept, spec_to_data(spec), resolved, folder))
+    if problems:
+        raise SpecError(problems)
+    names = {p.resolved.spec.name for p in points}
+    if len(names) > 1:
+        raise SpecError(f"{source}: sweeping 'name' is not supported (got {sorted(names)})")
+    return Plan(names.pop(), list(params), points, base_dir, is_sweep)
+
+
+# --------------------------------------------------------------------------- execution
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale(folder: Path) -> list[Path]:
+    """Remove leftovers of killed writers (``.x.partialPID``, ``.x.oldPID``, ``.x.tmpPID``)."""
+    removed: list[Path] = []
+    if not folder.is_dir():
+        return removed
+    pattern = re.compile(r"^\..+\.(partial|old|tmp)(\d+)$")
+    for entry in folder.iterdir():
+        match = pattern.match(entry.name)
+        if match is None or _pid_alive(int(match.group(2))):
+            continue
+        if entry.is_dir():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed
+
+
+def is_done(point: Point) -> bool:
+    """Whether a point's folder is complete and holds exactly this point's resolved spec."""
+    if not is_complete(point.folder):
+        return False
+    try:
+        on_disk = yaml.safe_load((point.folder / SPEC_FILE).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return False
+    return bool(on_disk == point.resolved.data)
+
+
+def _row(point: Point, status: str, error: str, metrics: dict[str, Any] | None) -> dict[str, Any]:
+    row: dict[str, Any] = {"run_id": point.folder.name, **point.labels, "status": status,
+                           "error": error}
+    for key in METRIC_KEYS:
+        row[key] = None if metrics is None else metrics.get(key)
+    return row
+
+
+def _write_figures(folder: Path, figures: dict[str, bytes]) -> None:
+    stage = folder / f".{FIGURES_DIR}.partial{os.getpid()}"
+    stage.mkdir(exist_ok=True)
+    for stem, png in figures.items():
+        (stage / f"{stem}.png").write_bytes(png)
+    final = folder / FIGURES_DIR
+    if final.exists():
+        shutil.rmtree(final)
+    stage.replace(final)
+
+
+def _write(point: Point, run: Run, metrics: dict[str, Any], figures: dict[str, bytes],
+           out_root: Path) -> None:
+    try:
+        folder = write_outcome(point.resolved, run, metrics, out_root,
+                               swept=point.swept or None, plots=False)
+        if figures:
+            _write_figures(folder, figures)
+    except OSError as exc:
+        raise UserError(f"{out_root}: cannot write results: {exc}") from None
+
+
+def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
+                  resume: bool = False, plots: bool = True,
+                  on_progress: ProgressFn | None = None) -> None:
+    """Run every point of ``plans`` (skipping done ones with ``resume``), writing as they end.
+
+    Fills ``plan.rows`` (grid order) and ``plan.runs`` (the runs computed now).
+    ``on_progress(done, failed, total)`` is called at the start and after every run.
+    """
+    rows: dict[tuple[int, int], dict[str, Any]] = {}
+    tasks: list[Task] = []
+    owners: list[tuple[Plan, Point]] = []
+    for p_index, pl in enumerate(plans):
+        clean_stale(out_root / pl.name)
+        for point in pl.points:
+            if resume and is_done(point):
+                metrics = _read_json(point.folder / METRICS_FILE)
+                rows[p_index, point.index] = _row(point, str(metrics.get("status", "ok")), "",
+                                                  metrics)
+                continue
+            tasks.append(Task(len(tasks), point.data, str(pl.base_dir), figures=plots))
+            owners.append((pl, point))
+    total = sum(len(pl.points) for pl in plans)
+    done = len(rows)
+    failed = 0
+    if on_progress is not None:
+        on_progress(done, failed, total)
+    plan_index = {id(pl): i for i, pl in enumerate(plans)}
+    for result in executor.run(tasks):
+        pl, point = owners[result.index]
+        key = (plan_index[id(pl)], point.index)
+        if result.error or result.run is None or result.metrics is None:
+            rows[key] = _row(point, "error", result.error or "no result", None)
+            failed += 1
+        else:
+            _write(point, result.run, result.metrics, result.figures, out_root)
+            pl.runs[point.index] = result.run
+            rows[key] = _row(point, str(result.metrics.get("status", "ok")), "",
+                             result.metrics)
+        done += 1
+        if on_progress is not None:
+            on_progress(done, failed, total)
+    for i, pl in enumerate(plans):
+        pl.rows = [rows[i, point.index] for point in pl.points]
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    import json
+
+    value = json.loads(path.read_text(encoding="utf-8"))
+    return value if isinstance(value, dict) else {}
+
+
+# --------------------------------------------------------------------------- summary
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def summary_csv(pl: Plan) -> str:
+    """``summary.csv`` text: run_id, one column per PARAM, status, error, every metric."""
+    header = ["run_id", *(p.name for p in pl.params), "status", "error", *METRIC_KEYS]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for row in pl.rows:
+        writer.writerow([_cell(row.get(col)) for col in header])
+    return buf.getvalue()
+
+
+def write_summary(pl: Plan, out_root: Path) -> Path:
+    """Write ``out_root/<name>/summary.csv`` atomically and return its path."""
+    path = out_root / pl.name / SUMMARY_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, summary_csv(pl))
+    return path
+
+
+# --------------------------------------------------------------------------- figures
+
+def _load_run(pl: Plan, point: Point) -> Run | None:
+    if point.index in pl.runs:
+        return pl.runs[point.index]
+    if is_complete(point.folder):
+        from rmpc_cli.results import read_run
+
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            return read_run(point.folder)
+    return None
+
+
+def _numeric(values: Sequence[Any]) -> bool:
+    return all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+
+
+def sweep_figures(pl: Plan, out_root: Path) -> list[Path]:
+    """Write the overlay and metric-vs-parameter figures into ``<name>/figures/``."""
+    from rmpc_cli.plots import metric_vs_parameter, save_figure, sweep_overlay
+
+    folder = out_root / pl.name / FIGURES_DIR
+    written: list[Path] = []
+    runs: list[tuple[str, Run]] = []
+    for point in pl.points:
+        run = _load_run(pl, point)
+        if run is not None:
+            runs.append((point_label(point.labels), run))
+    if runs:
+        reference = pl.points[0].resolved.reference
+        drawing = None
+        if reference.kind != "signal":
+            t_end = max(r.steps * float(r.spec["controller"]["ts"]) for _, r in runs)
+            drawing = reference.drawing(t_end, float(runs[0][1].spec["vehicle"]["speed"]))
+        fig = sweep_overlay(runs, drawing, title=f"{pl.name}: sweep of "
+                            + " x ".join(p.name for p in pl.params))
+        written += save_figure(fig, folder, "overlay")
+    if not pl.params:
+        return written
+    first = pl.params[0]
+    x = list(first.values)
+    for metric in MAIN_METRICS:
+        series: dict[str, list[float]] = {}
+        for point, row in zip(pl.points, pl.rows, strict=True):
+            rest = {k: v for k, v in point.labels.items() if k != first.name}
+            label = point_label(rest) if rest else metric
+            value = row.get(metric)
+            series.setdefault(label, []).append(
+                float(value) if isinstance(value, int | float) else math.nan)
+        fig = metric_vs_parameter(x, series, first.name, metric,
+                                  title=f"{pl.name}: {metric} vs {first.name}",
+                                  categorical=not _numeric(x))
+        written += save_figure(fig, folder, f"{metric}_vs_{_safe(first.name)}")
+    return written
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name)
