@@ -1,12 +1,13 @@
 """``velocity``: successive linearization in incremental ("velocity form") states (paper VI).
 
 Differencing the linearized Euler model gives ``ds_{k+1} = A_k ds_k + B_k dbeta_k`` with
-``ds_k = s_k - s_{k-1}`` (paper eqs. 29-32, whose A lacks the (x, y) identity block
-of the increments only by notation). The input is the move ``dbeta``, so the input bound IS
-the rate bound. To track positions, the controller accumulates the predicted increments from
-the MEASURED position: ``s_i = s_meas + sum_{j<=i} ds_j``. The cost on ``s_i - r_i`` is the
-paper's cost on increments whose references lead from the measured position to the reference
-points ahead (eqs. 34-37 done as meant), so position error feeds back.
+``ds_k = s_k - s_{k-1}`` and ``A_k = I + Ts df/ds``: paper eqs. 29-32, which agree with
+this once eq. 32's missing parentheses are restored. The input is the move ``dbeta``, so
+the input bound IS the rate bound. To track positions, the controller accumulates the
+predicted increments from the MEASURED position: ``s_i = s_meas + sum_{j<=i} ds_j``.
+The cost on ``s_i - r_i`` is the paper's cost on increments whose references lead from
+the measured position to the reference points ahead (eqs. 34-37 done as meant), so
+position error feeds back.
 
 The measured increment ``ds_0`` carries the plant's true motion: with no move the prediction
 extrapolates the real curvature, whatever the model's ``l_r`` or ``V``, which removes the
