@@ -128,15 +128,6 @@ class Bicycle:
         return (ax, ay, b, ay - ax * heading, -ax - ay * heading,
                 kr * math.sin(beta) - b * beta)
 
-    def euler_headings(self, psi0: float, beta: FloatArray, ts: float) -> FloatArray:
-        """Headings ``psi_0 .. psi_{k-1}`` (rad) of the Euler model from ``psi0`` under inputs
-        ``beta`` (k,): the heading does not depend on the position, shape (k,)."""
-        out = np.empty(beta.shape[0])
-        out[0] = psi0
-        if beta.shape[0] > 1:
-            np.cumsum(np.sin(beta[:-1]) * (ts * self.speed / self.lr), out=out[1:])
-            out[1:] += psi0
-        return out
 
 def integrate(
     bike: Bicycle, s: FloatArray, beta: float, ts: float, substeps: int, method: str

@@ -145,7 +145,7 @@ class CondensedQP:
         rate_hess = st.w_rate**2 * (self._diff.T @ self._diff)
         input_hess = st.w_input**2 * (self._blocking.T @ self._blocking)
         self._const_hess = rate_hess + input_hess
-        self._const_rows = np.vstack([self._diff])
+        self._const_rows = self._diff
         self._upper = np.concatenate([np.full(st.m, st.beta_max), np.full(st.m, st.dbeta_max)])
         self._lower = -self._upper
         self._sense = np.zeros(2 * st.m, dtype=np.int32)
