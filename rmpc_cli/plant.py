@@ -88,46 +88,6 @@ class Bicycle:
         c = self.euler(s0, beta0, ts) - a @ s0 - b * beta0
         return a, b, c
 
-    def linearize_along(
-        self, psi: FloatArray, beta: FloatArray, ts: float
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Vectorized :meth:`affine` at the operating points ``(., ., psi_i)``, ``beta_i``.
-
-        The Jacobian is ``A_i = I + N_i`` with ``N_i`` non-zero only in its (x, psi) and
-        (y, psi) entries ``ax_i, ay_i``; ``B_i = (ax_i, ay_i, b_i)``; and none of ``A_i``, ``B_i``,
-        ``c_i`` depends on the position of the operating point (``c = ts f(s0, u0) - N s0
-        - B u0`` and ``N s0`` only involves psi), so the headings and inputs (shape (k,)) are
-        all that is needed.
-
-        Returns ``ax, ay, b, cx, cy, cpsi``, each shape (k,): ``A_i[0, 2]``, ``A_i[1, 2]``,
-        ``B_i[2]`` and ``c_i``.
-        """
-        tv = ts * self.speed
-        kr = tv / self.lr
-        heading = psi + beta
-        sh = np.sin(heading)
-        ch = np.cos(heading)
-        ax = (-tv) * sh
-        ay = tv * ch
-        b = kr * np.cos(beta)
-        cx = ay - ax * heading
-        cy = -ax - ay * heading
-        cpsi = kr * np.sin(beta) - b * beta
-        return ax, ay, b, cx, cy, cpsi
-
-    def linearize_point(
-        self, psi: float, beta: float, ts: float
-    ) -> tuple[float, float, float, float, float, float]:
-        """:meth:`linearize_along` at one operating point, in scalars."""
-        tv = ts * self.speed
-        kr = tv / self.lr
-        heading = psi + beta
-        ax = -tv * math.sin(heading)
-        ay = tv * math.cos(heading)
-        b = kr * math.cos(beta)
-        return (ax, ay, b, ay - ax * heading, -ax - ay * heading,
-                kr * math.sin(beta) - b * beta)
-
 
 def integrate(
     bike: Bicycle, s: FloatArray, beta: float, ts: float, substeps: int, method: str

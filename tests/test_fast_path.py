@@ -173,7 +173,7 @@ def test_fast_path_replays_clarabel_with_active_rate_limit(name: str) -> None:
     assert rec.worst_plan < 1e-6
 
 
-@pytest.mark.parametrize("name", ["position_trajectory", "velocity"])
+@pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_fast_path_with_heading_weight(name: str) -> None:
     """The heading term (zero by default) goes through the fast path too."""
     settings = REVISED | {"weights": {"heading": 1.0}}

@@ -12,28 +12,27 @@ It must agree with :class:`rmpc_cli.controllers.qp.CvxpyQP`, the definition: the
 replay closed-loop problems through both.
 
 Two ways in. :meth:`CondensedQP.solve` takes the generic :class:`QPData` (any affine model
-sequence) and condenses it step by step. The controllers' hot path instead builds ``(H, f)``
-directly with :func:`propagate` and :meth:`CondensedQP.output_terms`, which exploit the
-structure of the bicycle's Jacobians: ``A_i = I + N_i`` with ``N_i`` non-zero only in the
-(x, psi) and (y, psi) entries, so ``N_i N_j = 0``, psi integrates its inputs and the position
-integrates ``N_i psi_i``: every sensitivity is a cumulative sum, with no loop over the horizon.
-``tests/test_fast_path.py`` checks both against CVXPY + Clarabel on recorded closed loops.
+sequence) and condenses it step by step. The controllers' hot path instead builds the
+*error maps* of the step directly (:mod:`rmpc_cli.controllers.kernels`, which exploits the
+bicycle's structure) and hands them to :meth:`CondensedQP.finish`. An error map is a
+(p, m + 1) array whose row i gives one weighted error at prediction step i + 1 as an affine
+function ``row @ [1, U]`` of the moves (free term first), so the whole cost is one Gram
+matrix. ``tests/test_fast_path.py`` checks both ways against CVXPY + Clarabel on recorded
+closed loops.
 """
 
 from __future__ import annotations
+
+import math
 
 import daqp
 import numpy as np
 
 from rmpc_cli.controllers.qp import QPData, QPSolution, QPStructure
 from rmpc_cli.plant import FloatArray
-from rmpc_cli.references.base import unwrap_near
 
 #: DAQP exit flags that mean a solution was found (1 optimal, 2 soft-optimal).
 _OK_FLAGS = (1, 2)
-
-
-Scalar = float | FloatArray
 
 
 def blocking_map(p: int, m: int) -> FloatArray:
@@ -44,90 +43,43 @@ def blocking_map(p: int, m: int) -> FloatArray:
 class Horizon:
     """Constant matrices of the fast condensing for horizons p and m.
 
-    The predictions are kept *augmented*: an (p, m + 1) array whose first m columns are the
-    sensitivities to the moves U and whose last column is the free response (U = 0), so
-    the affine terms ride along as an input fixed at 1 and the cost is one Gram matrix.
+    Attributes
+    ----------
+    lower, strict : ndarray, shape (p, p)
+        Lower-triangular ones with and without the diagonal: ``lower @ v`` sums ``v_0..v_k``
+        in row k, ``strict @ v`` sums ``v_0..v_{k-1}``.
+    lower2 : ndarray, shape (p, p)
+        ``lower @ lower``, entries ``k - i + 1`` for ``i <= k`` (a double sum).
+    cum : ndarray, shape (p + 1, p)
+        Row k sums ``v_0..v_{k-1}`` (row 0 is zero): a state after k steps.
+    steps : ndarray, shape (p + 1,)
+        ``0, 1, ..., p``.
+    count : ndarray, shape (p,)
+        ``1, ..., p``: the prediction step of each output row.
+    blocking, moves : ndarray, shape (p, m)
+        The blocked input ``u_i = blocking[i] @ U`` and its move ``u_i - u_{i-1}``
+        (without the ``- u_prev`` of the first step).
     """
 
     def __init__(self, p: int, m: int) -> None:
         self.p, self.m = p, m
         ones = np.ones((p, p))
-        self.lower = np.tril(ones)  # sum over i <= k: steps 1..p from 0..p-1
-        self.strict = np.tril(ones, -1)  # sum over i < k
-        self.lower2 = self.lower @ self.lower  # double sum (positions from increments)
-        self.count = np.arange(1.0, p + 1.0)  # k
+        self.lower = np.tril(ones)
+        self.strict = np.tril(ones, -1)
+        self.lower2 = self.lower @ self.lower
+        self.cum = np.tril(np.ones((p + 1, p)), -1)
+        self.steps = np.arange(0.0, p + 1.0)
+        self.count = self.steps[1:].copy()
         self.blocking = blocking_map(p, m)
         moves = self.blocking.copy()
-        moves[1:] -= self.blocking[:-1]  # beta moves u_i - u_{i-1} of the blocked plan
+        moves[1:] -= self.blocking[:-1]
         self.moves = moves
 
     def augmented(self, inmap: FloatArray) -> FloatArray:
-        """A fresh (p, m + 1) input map: ``inmap`` and a zero free column."""
+        """A fresh (p, m + 1) input map: a zero free column, then ``inmap`` (p, m)."""
         out = np.zeros((self.p, self.m + 1))
-        out[:, : self.m] = inmap
+        out[:, 1:] = inmap
         return out
-
-
-def propagate(
-    hz: Horizon, ax: Scalar, ay: Scalar, b: Scalar, cx: Scalar, cy: Scalar, cpsi: Scalar,
-    z0: tuple[float, float, float], inputs: FloatArray, integrate: bool = False,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Augmented predictions of ``z+ = (I + N_i) z + B_i w_i + c_i``, z = (x, y, psi).
-
-    ``N_i`` is non-zero only in its (x, psi) and (y, psi) entries ``ax_i, ay_i`` and
-    ``B_i = (ax_i, ay_i, b_i)`` (the bicycle's Jacobians), so ``N_i N_j = 0``: psi sums its
-    inputs and x, y sum ``ax_i (psi_i + w_i) + cx_i``: each prediction is a triangular
-    matrix product, no loop over the horizon.
-
-    Parameters
-    ----------
-    ax, ay, b, cx, cy, cpsi : float or ndarray of shape (p,)
-        Model entries per step (a float for a model constant over the horizon), see
-        :meth:`rmpc_cli.plant.Bicycle.linearize_along`.
-    z0 : (x0, y0, psi0)
-        Initial state.
-    inputs : ndarray, shape (p, m + 1)
-        The inputs ``w = inputs[:, :m] @ U + inputs[:, m]``.
-    integrate : bool
-        Return the cumulative sums of the predicted states (the velocity form, whose
-        states are increments, predicts positions ``s_0 + sum_{j <= k} ds_j``; the caller
-        adds ``s_0``).
-
-    Returns
-    -------
-    X, Y, P : ndarray, shape (p, m + 1)
-        Augmented predictions of x, y and psi at steps 1..p.
-    """
-    m = hz.m
-    x0, y0, psi0 = z0
-    d = (b[:, None] if isinstance(b, np.ndarray) else b) * inputs
-    d[:, m] += cpsi
-    psi_cur = hz.strict @ d  # psi_i for i = 0..p-1 (the states the N_i act on) ...
-    psi_cur[:, m] += psi0  # ... plus the initial value; then add the inputs:
-    psi_cur += inputs
-    xinc = (ax[:, None] if isinstance(ax, np.ndarray) else ax) * psi_cur
-    yinc = (ay[:, None] if isinstance(ay, np.ndarray) else ay) * psi_cur
-    xinc[:, m] += cx
-    yinc[:, m] += cy
-    if integrate:
-        acc = hz.lower2
-        px = hz.lower @ d
-        px[:, m] += psi0
-        big_p = hz.lower @ px
-        x = acc @ xinc
-        y = acc @ yinc
-        x[:, m] += x0 * hz.count
-        y[:, m] += y0 * hz.count
-        return x, y, big_p
-    big_p = hz.lower @ d
-    big_p[:, m] += psi0
-    x = hz.lower @ xinc
-    y = hz.lower @ yinc
-    if x0 != 0.0:
-        x[:, m] += x0
-    if y0 != 0.0:
-        y[:, m] += y0
-    return x, y, big_p
 
 
 class CondensedQP:
@@ -146,15 +98,17 @@ class CondensedQP:
         input_hess = st.w_input**2 * (self._blocking.T @ self._blocking)
         self._const_hess = rate_hess + input_hess
         self._const_rows = self._diff
-        self._upper = np.concatenate([np.full(st.m, st.beta_max), np.full(st.m, st.dbeta_max)])
-        self._lower = -self._upper
+        # bounds [|u| <= beta_max; |D u - e0 u_prev| <= dbeta_max]; entry m moves with u_prev
+        self._up = np.concatenate([np.full(st.m, st.beta_max), np.full(st.m, st.dbeta_max)])
+        self._lo = -self._up
         self._sense = np.zeros(2 * st.m, dtype=np.int32)
-        self._up = self._upper.copy()
-        self._lo = self._lower.copy()
+        self._m, self._dbeta = st.m, st.dbeta_max
         self._hess2 = 2.0 * self._const_hess
-        self._wy2x2 = 2.0 * self._wy2
-        self._wh2x2 = 2.0 * self._wh2
         self._rate2x2 = 2.0 * st.w_rate**2
+        #: factors on the lateral (1/m) and heading (1/rad) errors of the error maps: the
+        #: Gram matrix of the scaled maps is then the cost's 2 w^2 terms
+        self.lat_scale = math.sqrt(2.0) * st.w_output
+        self.head_scale = math.sqrt(2.0) * st.w_heading
 
     def sensitivities(self, data: QPData) -> tuple[FloatArray, FloatArray]:
         """Free response ``zf`` (p, n) and sensitivities ``G`` (p, n, p) for steps 1..p."""
@@ -188,34 +142,26 @@ class CondensedQP:
         grad[0] -= st.w_rate**2 * data.u_prev  # from (u_0 - u_prev)^2
         return 2.0 * hess, 2.0 * grad
 
-    def output_terms(self, x: FloatArray, y: FloatArray, psi: FloatArray,
-                     points: FloatArray, headings: FloatArray, measured: FloatArray,
-                     u_prev: float) -> tuple[FloatArray, FloatArray]:
-        """``(H, f)`` of :meth:`matrices` from augmented predictions (see :func:`propagate`,
-        local frame: origin at the measured position) and the reference window (global).
+    def finish(self, lat: FloatArray, head: FloatArray | None,
+               u_prev: float) -> tuple[FloatArray, FloatArray]:
+        """``(H, f)`` of :meth:`matrices` from the step's error maps.
 
-        The lateral error is ``n_i . (p_i + measured - point_i)`` with the normal
-        ``n_i = (-sin th_i, cos th_i)``; the heading error ``psi_i - th_i`` uses the headings
-        unwrapped within pi of the measured heading. Overwrites the free columns.
+        Parameters
+        ----------
+        lat : ndarray, shape (p, m + 1)
+            Lateral errors (m) times :attr:`lat_scale`, free term first (see the module
+            docstring).
+        head : ndarray, shape (p, m + 1), or None
+            Heading errors (rad) times :attr:`head_scale`; None when the heading weight is 0.
+        u_prev : float
+            Slip angle applied over the previous sample, rad.
         """
-        m = self.structure.m
-        sn = np.sin(headings)
-        cs = np.cos(headings)
-        pts = points.T
-        x[:, m] += float(measured[0]) - pts[0]
-        y[:, m] += float(measured[1]) - pts[1]
-        lat = cs[:, None] * y
-        lat -= sn[:, None] * x
-        gram = lat.T @ lat
-        hess = gram[:m, :m] * self._wy2x2
-        hess += self._hess2
-        grad = gram[:m, m] * self._wy2x2
-        if self._wh2 > 0:
-            psi[:, m] -= unwrap_near(headings, float(measured[2]))
-            hgram = psi.T @ psi
-            hess += self._wh2x2 * hgram[:m, :m]
-            grad += self._wh2x2 * hgram[:m, m]
-        grad[0] -= self._rate2x2 * u_prev
+        gram = np.dot(lat.T, lat)
+        if head is not None:
+            gram += np.dot(head.T, head)
+        hess = gram[1:, 1:] + self._hess2
+        grad = gram[0, 1:]  # a contiguous row view of the fresh Gram matrix
+        grad[0] -= self._rate2x2 * u_prev  # from (w_du (u_0 - u_prev))^2
         return hess, grad
 
     def solve(self, data: QPData) -> QPSolution:
@@ -225,10 +171,9 @@ class CondensedQP:
 
     def solve_matrices(self, hess: FloatArray, grad: FloatArray, u_prev: float) -> QPSolution:
         """Solve the condensed QP with Hessian ``hess`` (m, m) and linear term ``grad`` (m,)."""
-        m = self.structure.m
-        dbeta = self.structure.dbeta_max
+        m, dbeta = self._m, self._dbeta
         up, lo = self._up, self._lo
-        up[m] = dbeta + u_prev
+        up[m] = dbeta + u_prev  # the first move is u_0 - u_prev
         lo[m] = u_prev - dbeta
         try:
             x, _, flag, info = daqp.solve(hess, grad, self._const_rows, up, lo, self._sense)
@@ -237,4 +182,4 @@ class CondensedQP:
         iters = int(info.get("iterations", 0))
         if flag not in _OK_FLAGS:
             return QPSolution(None, "failed", iters)
-        return QPSolution(np.array(x, dtype=float), "optimal", iters)
+        return QPSolution(x, "optimal", iters)  # x is a fresh float64 array per call

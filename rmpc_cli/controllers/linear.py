@@ -4,10 +4,9 @@ The Euler model is linearized at the initial state and input (eq. 9 corrected: i
 row is ``[0 0 1]``, the Jacobian, not ``[1 0 0]``). The affine model is translation-invariant
 in (x, y), so it is used as is in the local frame of every step.
 
-Fast path: the model is LTI, so the sensitivities of the predicted x, y, psi to the moves are
-constant and computed once at :meth:`LinearMPC.reset`; the free response is affine in the
-measured heading (the only non-zero entry of the local initial state), so each step only
-combines cached vectors with the reference window.
+Fast path: the model is LTI, so everything but the measured heading and the reference
+window is computed once (:class:`rmpc_cli.controllers.kernels.PositionKernel` with a fixed
+input).
 """
 
 from __future__ import annotations
@@ -15,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from rmpc_cli.controllers.base import HorizonController, local_state
-from rmpc_cli.controllers.condensed import CondensedQP, Horizon, propagate
+from rmpc_cli.controllers.condensed import CondensedQP, Horizon
+from rmpc_cli.controllers.kernels import PositionKernel
 from rmpc_cli.plant import FloatArray
 from rmpc_cli.references.base import Window
 
@@ -33,13 +33,10 @@ class LinearMPC(HorizonController):
         self._a = np.broadcast_to(a, (self.p, 3, 3)).copy()
         self._b = np.broadcast_to(b, (self.p, 3)).copy()
         self._c = np.broadcast_to(c, (self.p, 3)).copy()
-        # fast path: constant sensitivities; the free response is affine in the measured
-        # heading psi0 (the local initial state is (0, 0, psi0)): f0 + psi0 * (k ax, k ay, 1)
-        hz = Horizon(self.p, self.m)
-        ax, ay = float(a[0, 2]), float(a[1, 2])
-        self._pred = propagate(hz, ax, ay, float(b[2]), float(c[0]), float(c[1]),
-                               float(c[2]), (0.0, 0.0, 0.0), hz.augmented(hz.blocking))
-        self._free_psi = (ax * hz.count, ay * hz.count)
+        self._psi_lin = float(state[2])
+        self._u_lin = float(beta)
+        self._hz = Horizon(self.p, self.m)
+        self._kernel: PositionKernel | None = None
 
     def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
                                                           FloatArray, FloatArray]:
@@ -47,13 +44,11 @@ class LinearMPC(HorizonController):
 
     def condensed_matrices(self, measured: FloatArray, window: Window,
                            solver: CondensedQP) -> tuple[FloatArray, FloatArray]:
-        psi0 = float(measured[2])
-        x0, y0, p0 = self._pred
-        kx, ky = self._free_psi
-        m = self.m
-        x, y, psi = x0.copy(), y0.copy(), p0.copy()
-        x[:, m] += psi0 * kx
-        y[:, m] += psi0 * ky
-        psi[:, m] += psi0
-        return solver.output_terms(x, y, psi, window.points, window.headings, measured,
-                                   self.u_prev)
+        kernel = self._kernel
+        if kernel is None or kernel.qp is not solver:
+            kernel = PositionKernel(self._hz, self.bike, self.ts, solver,
+                                    fixed_input=self._u_lin)
+            self._kernel = kernel
+        lat, head = kernel.point_maps(float(measured[2]), self._u_lin, self._psi_lin, window,
+                                      measured)
+        return solver.finish(lat, head, self.u_prev)

@@ -8,9 +8,8 @@ horizon step along the nominal trajectory obtained by re-simulating the Euler mo
 measured state under the previous plan shifted by one (an LTV model per step).
 
 Fast path: the linearization depends only on the heading and input of each operating point,
-so the whole model sequence is a few vectorized numpy calls
-(:meth:`rmpc_cli.plant.Bicycle.linearize_along`), condensed by
-:func:`rmpc_cli.controllers.condensed.propagate`.
+so :class:`rmpc_cli.controllers.kernels.PositionKernel` builds the condensed problem in a
+few array operations.
 """
 
 from __future__ import annotations
@@ -18,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from rmpc_cli.controllers.base import HorizonController, local_state
-from rmpc_cli.controllers.condensed import CondensedQP, Horizon, propagate
+from rmpc_cli.controllers.condensed import CondensedQP, Horizon
+from rmpc_cli.controllers.kernels import PositionKernel
 from rmpc_cli.plant import FloatArray
 from rmpc_cli.references.base import Window
 
@@ -31,10 +31,8 @@ class PositionMPC(HorizonController):
     def reset(self, state: FloatArray, beta: float) -> None:
         super().reset(state, beta)
         self._hz = Horizon(self.p, self.m)
-        self._inputs = self._hz.augmented(self._hz.blocking)
         self._shift = np.minimum(np.arange(self.p) + 1, self.m - 1)
-        # Euler headings psi_0..psi_{p-1} = psi0 + strict-lower sum of ts V / l_r sin(beta)
-        self._heading_sum = self._hz.strict * (self.ts * self.bike.speed / self.bike.lr)
+        self._kernel: PositionKernel | None = None
 
     def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
                                                           FloatArray, FloatArray]:
@@ -61,19 +59,14 @@ class PositionMPC(HorizonController):
 
     def condensed_matrices(self, measured: FloatArray, window: Window,
                            solver: CondensedQP) -> tuple[FloatArray, FloatArray]:
+        kernel = self._kernel
+        if kernel is None or kernel.qp is not solver:
+            kernel = self._kernel = PositionKernel(self._hz, self.bike, self.ts, solver)
         psi0 = float(measured[2])
-        z0 = (0.0, 0.0, psi0)
         if self.linearize == "trajectory":
-            if self.plan is not None:
-                inputs = self.nominal_inputs()
-            else:
-                inputs = np.full(self.p, self.u_prev)
-            psi = self._heading_sum @ np.sin(inputs)
-            psi += psi0
-            ax, ay, b, cx, cy, cpsi = self.bike.linearize_along(psi, inputs, self.ts)
-            x, y, p = propagate(self._hz, ax, ay, b, cx, cy, cpsi, z0, self._inputs)
-        else:  # one model for the whole horizon
-            sx, sy, sb, scx, scy, scp = self.bike.linearize_point(psi0, self.u_prev, self.ts)
-            x, y, p = propagate(self._hz, sx, sy, sb, scx, scy, scp, z0, self._inputs)
-        return solver.output_terms(x, y, p, window.points, window.headings, measured,
-                                   self.u_prev)
+            nominal = self.nominal_inputs() if self.plan is not None else np.full(self.p,
+                                                                                  self.u_prev)
+            lat, head = kernel.trajectory_maps(psi0, nominal, window, measured)
+        else:  # one model, at the measured heading and the last input
+            lat, head = kernel.point_maps(psi0, self.u_prev, psi0, window, measured)
+        return solver.finish(lat, head, self.u_prev)

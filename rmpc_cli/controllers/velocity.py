@@ -22,10 +22,9 @@ For a shared QP the model is written with the slip angle itself as decision vari
     s_{i+1}  = s_i + ds_{i+1}
     u_prev,{i+1} = u_i
 
-Fast path: the increments follow the 3-state model ``ds+ = (I + N) ds + B w`` with the moves
-``w = T U - e0 u_prev`` as inputs (``T`` the (p, m) move map of the blocked plan), and the
-positions are their cumulative sums, so :func:`rmpc_cli.controllers.condensed.propagate`
-and one more cumulative sum give the condensed problem.
+Fast path: the increments follow one 3-state model over the horizon and the positions are
+their sums, so :class:`rmpc_cli.controllers.kernels.VelocityKernel` builds the condensed
+problem from constant double sums.
 """
 
 from __future__ import annotations
@@ -33,7 +32,8 @@ from __future__ import annotations
 import numpy as np
 
 from rmpc_cli.controllers.base import HorizonController, local_state
-from rmpc_cli.controllers.condensed import CondensedQP, Horizon, propagate
+from rmpc_cli.controllers.condensed import CondensedQP, Horizon
+from rmpc_cli.controllers.kernels import VelocityKernel
 from rmpc_cli.plant import FloatArray
 from rmpc_cli.references.base import Window
 
@@ -48,7 +48,7 @@ class VelocityMPC(HorizonController):
         super().reset(state, beta)
         self._last: FloatArray | None = None
         self._hz = Horizon(self.p, self.m)
-        self._inputs = self._hz.augmented(self._hz.moves)  # dbeta = T U - e0 u_prev
+        self._kernel: VelocityKernel | None = None
 
     def increment(self, measured: FloatArray) -> FloatArray:
         """Measured ``s_k - s_{k-1}`` (3,); at the first step, the model's prediction."""
@@ -79,15 +79,9 @@ class VelocityMPC(HorizonController):
 
     def condensed_matrices(self, measured: FloatArray, window: Window,
                            solver: CondensedQP) -> tuple[FloatArray, FloatArray]:
+        kernel = self._kernel
+        if kernel is None or kernel.qp is not solver:
+            kernel = self._kernel = VelocityKernel(self._hz, self.bike, self.ts, solver)
         ds0 = self._take_increment(measured)
-        psi0 = float(measured[2])
-        ax, ay, b, _, _, _ = self.bike.linearize_point(psi0, self.u_prev, self.ts)
-        inputs = self._inputs
-        inputs[0, self.m] = -self.u_prev  # the first move is u_0 - u_prev
-        # increments: no affine term; positions accumulate them from (0, 0, psi0)
-        x, y, p = propagate(self._hz, ax, ay, b, 0.0, 0.0, 0.0,
-                            (float(ds0[0]), float(ds0[1]), float(ds0[2])), inputs,
-                            integrate=True)
-        p[:, self.m] += psi0
-        return solver.output_terms(x, y, p, window.points, window.headings, measured,
-                                   self.u_prev)
+        lat, head = kernel.maps(ds0, float(measured[2]), self.u_prev, window, measured)
+        return solver.finish(lat, head, self.u_prev)

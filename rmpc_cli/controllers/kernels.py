@@ -1,0 +1,318 @@
+"""Error maps of the bicycle's horizon QP in a few array operations (the fast path's build).
+
+An error map (see :mod:`rmpc_cli.controllers.condensed`) is a (p, m + 1) array whose row k
+is one weighted error at prediction step k + 1 as an affine function ``row @ [1, U]`` of the
+blocked moves. Building it by condensing the generic ``z+ = A z + B u + c`` sequence costs
+a loop over the horizon; the bicycle's Jacobians make every term a triangular sum instead.
+
+Position form (``baseline``, ``weight_tuning``, ``position``). The Euler model linearized
+at heading ``psh_i`` and input ``uh_i`` (``hh_i = psh_i + uh_i``) is, with
+``ax_i = -tv sin hh_i``, ``ay_i = tv cos hh_i``, ``b_i = kr cos uh_i`` (``tv = Ts V``,
+``kr = tv / l_r``)::
+
+    x+ = x + ax_i phi_i + ay_i,   y+ = y + ay_i phi_i - ax_i,   psi+ = psi + b_i dw_i + kr sin uh_i
+
+where ``dw_i = u_i - uh_i`` and ``phi_i = psi_i + u_i - hh_i`` (c_i of
+:meth:`rmpc_cli.plant.Bicycle.affine` written out). So ``psi_i = pt_i + sum_{j<i} b_j dw_j``
+with ``pt`` the Euler headings from the measured heading under ``uh``, and the lateral
+error to the reference point ``q_k`` with heading ``th_k`` is (local frame, origin at the
+measured position ``s``)::
+
+    e_k = tv sum_{i<=k} [cos(hh_i - th_k) phi_i + sin(hh_i - th_k)] + n_k . (s - q_k)
+
+with ``n_k = (-sin th_k, cos th_k)``: one (p, p) matrix product.
+
+Velocity form (``velocity``). The increments ``ds = (dx, dy, dpsi)`` follow
+``ds+ = (I + N) ds + B w`` with one linearization (at the measured heading and the last
+input) and the moves ``w`` as inputs; positions are their sums, so with
+``phi_i = dpsi_i + w_i`` and ``hh = psi + u_prev``::
+
+    e_k = (k+1) n_k . ds_0[:2] + tv cos(hh - th_k) sum_{i<=k} (k - i + 1) phi_i + n_k . (s - q_k)
+
+Both are checked against the generic condensing of :meth:`CondensedQP.matrices` (to 1e-9)
+and against CVXPY + Clarabel in ``tests/test_fast_path.py``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rmpc_cli.controllers.condensed import CondensedQP, Horizon
+from rmpc_cli.plant import Bicycle, FloatArray
+from rmpc_cli.references.base import Window, unwrap_near
+
+
+def normal_offset(window: Window, measured: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                                   FloatArray]:
+    """``n_k . (s - q_k)`` (p,), m, and ``sin th``, ``cos th`` (p,) of the window headings.
+
+    ``s`` is the measured position ``measured[:2]`` (m), ``q_k`` the window points.
+    """
+    th = window.headings
+    sn = np.sin(th)
+    cs = np.cos(th)
+    rel = measured[:2] - window.points  # (p, 2)
+    off = cs * rel[:, 1]
+    off -= sn * rel[:, 0]
+    return off, sn, cs
+
+
+class StackedXY:
+    """Lateral error map from per-step headings and heading deviations, without (p, p)
+    transcendental functions.
+
+    With ``phi`` (p, m + 1) the deviation map and ``hh`` (p,) the linearization headings,
+    the position increments are ``tv (-sin hh_i phi_i + cos hh_i, cos hh_i phi_i + sin hh_i)``
+    (the affine part in the free column). x and y are stacked into one (2p, m + 1) array so
+    one product with ``blockdiag(L, L)`` sums them and one with ``[diag(-sin th),
+    diag(cos th)]`` projects them on the reference normals.
+
+    Parameters
+    ----------
+    hz : Horizon
+        Constant matrices of the horizons.
+    tv : float
+        ``Ts V``, m.
+    scale : float
+        Factor on the lateral error (:attr:`CondensedQP.lat_scale`).
+    """
+
+    def __init__(self, hz: Horizon, tv: float, scale: float) -> None:
+        p = hz.p
+        rows = np.arange(p)
+        self.p = p
+        self._twice = np.concatenate([rows, rows])
+        self._four = np.concatenate([rows, rows, rows, rows])
+        quarter = 0.5 * math.pi
+        # cos(hh + (pi/2, 0, 0, -pi/2)) = (-sin hh, cos hh, cos hh, sin hh)
+        self._phase4 = np.repeat([quarter, 0.0, 0.0, -quarter], p)
+        # cos(th + (pi/2, 0)) = (-sin th, cos th): the normal's components
+        self._phase2 = np.repeat([quarter, 0.0], p)
+        self._scale2 = np.full(2 * p, scale)
+        self._sum2 = np.zeros((2 * p, 2 * p))
+        self._sum2[:p, :p] = tv * hz.lower
+        self._sum2[p:, p:] = tv * hz.lower
+        self._xy_index = np.repeat([0, 1], p)
+        self._project = np.zeros((p, 2 * p))
+        self._diagonals = np.concatenate([rows * (2 * p) + rows, rows * (2 * p) + p + rows])
+
+    def lateral(self, hh: FloatArray, phi: FloatArray, window: Window,
+                measured: FloatArray) -> FloatArray:
+        """Scaled lateral error map (p, m + 1).
+
+        Parameters
+        ----------
+        hh : ndarray, shape (p,)
+            Heading plus input of each step's linearization, rad.
+        phi : ndarray, shape (p, m + 1)
+            Deviation ``psi_i + u_i - hh_i`` as an affine map of the moves, rad.
+        window, measured
+            As for :meth:`PositionKernel.trajectory_maps`.
+        """
+        p = self.p
+        ang = hh[self._four]
+        ang += self._phase4
+        trig = np.cos(ang)
+        inc = phi[self._twice]
+        inc *= trig[: 2 * p, None]
+        inc[:, 0] += trig[2 * p:]
+        xy = np.dot(self._sum2, inc)  # (x; y) in the local frame
+        rel = measured[self._xy_index]
+        rel -= window.points.T.ravel()
+        xy[:, 0] += rel  # relative to the reference points
+        nrm = window.headings[self._twice]
+        nrm += self._phase2
+        nrm = np.cos(nrm)
+        nrm *= self._scale2
+        project = self._project
+        project.flat[self._diagonals] = nrm
+        lat: FloatArray = np.dot(project, xy)
+        return lat
+
+
+class PositionKernel:
+    """Error maps of the position form for one controller (sizes, vehicle, weights).
+
+    Parameters
+    ----------
+    hz : Horizon
+        Constant matrices of the horizons p, m.
+    bike : Bicycle
+        The controller's model.
+    ts : float
+        Sample time, s.
+    qp : CondensedQP
+        The solver the maps are for (its error scales are folded in).
+    fixed_input : float or None
+        For an LTI model (linearized once, :meth:`point_maps` only): the input of the
+        linearization, rad; the input-dependent parts are then computed once here.
+    """
+
+    def __init__(self, hz: Horizon, bike: Bicycle, ts: float, qp: CondensedQP,
+                 fixed_input: float | None = None) -> None:
+        p = hz.p
+        tv = ts * bike.speed
+        self.qp = qp
+        self.hz = hz
+        self.kr = tv / bike.lr
+        self.lat_scale = qp.lat_scale
+        self.head_scale = qp.head_scale
+        self._tvl = hz.lower * (tv * qp.lat_scale)
+        self._tvl_rows = hz.count * (tv * qp.lat_scale)  # row sums of _tvl
+        self._strict = hz.strict
+        self._strict_kr = hz.strict * self.kr
+        # [kr cum | 1] @ [sin u; psi0]: the Euler headings psi0 + kr sum_{j<k} sin u_j
+        self._cum_kr1 = np.concatenate([hz.cum * self.kr, np.ones((p + 1, 1))], axis=1)
+        self._sines = np.empty(p + 1)
+        self._inputs = hz.augmented(hz.blocking)  # dw = [-uh | blocking]
+        self._xy = StackedXY(hz, tv, qp.lat_scale)
+        self._fixed: tuple[float, FloatArray, FloatArray] | None = None
+        if fixed_input is not None:
+            self._inputs[:, 0] = -fixed_input
+            b = self.kr * math.cos(fixed_input)
+            qd = np.dot(hz.strict, self._inputs) * b
+            self._fixed = (b, qd, qd + self._inputs)
+
+    def trajectory_maps(self, psi0: float, u_nom: FloatArray, window: Window,
+                        measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """Lateral and heading error maps (p, m + 1), linearized along the Euler
+        re-simulation from the measured heading under the inputs ``u_nom`` (p,), rad.
+
+        On the nominal trajectory ``psh_i = pt_i``, so ``phi_i = dw_i + sum_{j<i} b_j dw_j``.
+
+        Parameters
+        ----------
+        psi0 : float
+            Measured heading, rad.
+        u_nom : ndarray, shape (p,)
+            Nominal inputs, rad.
+        window : Window
+            Reference over the horizon.
+        measured : ndarray, shape (3,)
+            Measured state (x, y, psi).
+        """
+        sines = self._sines
+        np.sin(u_nom, out=sines[:-1])
+        sines[-1] = psi0
+        nominal = np.dot(self._cum_kr1, sines)  # Euler headings pt_0..pt_p
+        hh = nominal[:-1] + u_nom
+        inputs = self._inputs
+        inputs[:, 0] = -u_nom
+        bq = self._strict_kr * np.cos(u_nom)  # strict lower part of b_j, j < i
+        qd = np.dot(bq, inputs)
+        phi = qd + inputs
+        lat = self._xy.lateral(hh, phi, window, measured)
+        if self.head_scale <= 0:
+            return lat, None
+        qd += (self.kr * np.cos(u_nom))[:, None] * inputs
+        return lat, self._heading(qd, nominal[1:], window.headings, psi0)
+
+    def point_maps(self, psi0: float, u_lin: float, psi_lin: float, window: Window,
+                   measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """Lateral and heading error maps (p, m + 1) of one model for the whole horizon,
+        linearized at heading ``psi_lin`` and input ``u_lin`` (rad; with ``fixed_input``,
+        ``u_lin`` must be that input). Other parameters as :meth:`trajectory_maps`."""
+        th = window.headings
+        dh = (psi_lin + u_lin) - th
+        rise = self.hz.steps * (self.kr * math.sin(u_lin))
+        if self._fixed is not None:
+            b, qd, phi_fixed = self._fixed
+            phi = phi_fixed.copy()
+        else:
+            b = self.kr * math.cos(u_lin)
+            inputs = self._inputs
+            inputs[:, 0] = -u_lin
+            qd = np.dot(self._strict, inputs)
+            qd *= b
+            phi = qd + inputs
+        # phi_i = psi_i + u_i - hh_i with psi_i = psi0 + rise_i + sum_{j<i} b_j dw_j
+        phi[:, 0] += rise[:-1] + (psi0 - psi_lin)
+        lat: FloatArray = np.dot(self._tvl, phi)
+        lat *= np.cos(dh)[:, None]
+        off = self._offset(window, measured)
+        off += self._tvl_rows * np.sin(dh)
+        lat[:, 0] += off
+        if self.head_scale <= 0:
+            return lat, None
+        head = qd + b * self._inputs
+        return lat, self._heading(head, rise[1:] + psi0, th, psi0)
+
+    def _offset(self, window: Window, measured: FloatArray) -> FloatArray:
+        off, _, _ = normal_offset(window, measured)
+        off *= self.lat_scale
+        return off
+
+    def _heading(self, head: FloatArray, free: FloatArray, th: FloatArray,
+                 psi0: float) -> FloatArray:
+        """Scaled heading map from the input part ``head`` (p, m + 1, overwritten) and the
+        free headings ``free`` (p,)."""
+        head[:, 0] += free - unwrap_near(th, psi0)
+        head *= self.head_scale
+        return head
+
+
+class VelocityKernel:
+    """Error maps of the velocity (incremental) form for one controller.
+
+    Parameters are those of :class:`PositionKernel` (no ``fixed_input``).
+    """
+
+    def __init__(self, hz: Horizon, bike: Bicycle, ts: float, qp: CondensedQP) -> None:
+        tv = ts * bike.speed
+        self.qp = qp
+        self.kr = tv / bike.lr
+        self.head_scale = qp.head_scale
+        self._tv_scale = tv * qp.lat_scale
+        self._count_scale = hz.count * qp.lat_scale
+        self._lat_scale = qp.lat_scale
+        self._count = hz.count
+        moves = hz.augmented(hz.moves)  # w = [-u_prev e0 | moves]; free column set per step
+        double = hz.lower2
+        double_strict = double @ hz.strict
+        # Z = lower2 @ phi with phi = b (strict @ w) + w + dpsi0: split into constants
+        self._zs = double_strict @ moves
+        self._zw = double @ moves
+        self._zs0 = double_strict[:, 0].copy()
+        self._zw0 = double[:, 0].copy()
+        self._zsum = double.sum(axis=1)
+
+    def maps(self, ds0: FloatArray, psi0: float, u_prev: float, window: Window,
+             measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """Lateral and heading error maps (p, m + 1) of one step.
+
+        Parameters
+        ----------
+        ds0 : ndarray, shape (3,)
+            Measured increment ``s_k - s_{k-1}`` (m, m, rad).
+        psi0 : float
+            Measured heading, rad.
+        u_prev : float
+            Last applied slip angle (the linearization input and ``u_{-1}``), rad.
+        window, measured
+            As for :meth:`PositionKernel.maps`.
+        """
+        th = window.headings
+        b = self.kr * math.cos(u_prev)
+        dx0, dy0, dpsi0 = float(ds0[0]), float(ds0[1]), float(ds0[2])
+        z = self._zs * b
+        z += self._zw
+        z[:, 0] = self._zsum * dpsi0 - (self._zs0 * b + self._zw0) * u_prev
+        gain = np.cos((psi0 + u_prev) - th)
+        gain *= self._tv_scale
+        lat: FloatArray = gain[:, None] * z
+        off, sn, cs = normal_offset(window, measured)
+        free = cs * dy0
+        free -= sn * dx0
+        free *= self._count
+        free += off
+        free *= self._lat_scale
+        lat[:, 0] += free
+        if self.head_scale <= 0:
+            return lat, None
+        head: FloatArray = self._zw * b
+        head[:, 0] = (self._count * dpsi0 - (b * u_prev) * self._zw0 + psi0) \
+            - unwrap_near(th, psi0)
+        head *= self.head_scale
+        return lat, head
