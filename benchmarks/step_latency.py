@@ -49,13 +49,19 @@ def spec_for(name: str, reference: str, solver: str, steps: int, horizon: int = 
     })
 
 
-def latencies(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
-              ) -> np.ndarray:
-    """Per-step solve_time_s (us) of a closed loop, warm-up dropped."""
+def closed_loop_us(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
+                   ) -> np.ndarray:
+    """Every step's solve_time_s (us) of a closed loop of ``steps + WARMUP`` steps."""
     resolved = resolve(spec_for(name, reference, solver, steps + WARMUP, horizon), Path())
     run = simulate(resolved.spec, resolved.reference)
-    times = np.asarray(run.data["solve_time_s"], dtype=float)[WARMUP:]
-    return times * 1e6
+    return np.asarray(run.data["solve_time_s"], dtype=float) * 1e6
+
+
+def latencies(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
+              ) -> np.ndarray:
+    """Per-step solve_time_s (us) of a closed loop, warm-up (and the first step's setup)
+    dropped."""
+    return closed_loop_us(name, reference, solver, steps, horizon)[WARMUP:]
 
 
 def stats(us: np.ndarray) -> tuple[float, float, float]:
@@ -117,17 +123,20 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     met = True
     for name in CONTROLLERS:
-        fast = stats(latencies(name, ref, "daqp", steps))
+        every = closed_loop_us(name, ref, "daqp", steps)
+        fast = stats(every[WARMUP:])
         osqp = stats(latencies(name, ref, "osqp", cvx_steps))
         clar = stats(latencies(name, ref, "clarabel", cvx_steps))
         ok = fast[0] <= TARGET_MEDIAN_US and fast[1] <= TARGET_P95_US
         met &= ok
-        rows.append([name, *(f"{v:.0f}" for v in fast), *(f"{v:.0f}" for v in osqp[:2]),
-                     *(f"{v:.0f}" for v in clar[:2]), f"{osqp[0] / fast[0]:.0f}x",
-                     f"{clar[0] / fast[0]:.0f}x", "yes" if ok else "NO"])
-    table("Per-step latency (model update + QP build + solve)",
-          ["controller", "daqp med", "p95", "max", "osqp med", "p95", "clarabel med", "p95",
-           "osqp/daqp", "clar/daqp", "target"], rows)
+        rows.append([name, *(f"{v:.0f}" for v in fast), f"{every[0]:.0f}",
+                     *(f"{v:.0f}" for v in osqp[:2]), *(f"{v:.0f}" for v in clar[:2]),
+                     f"{osqp[0] / fast[0]:.0f}x", f"{clar[0] / fast[0]:.0f}x",
+                     "yes" if ok else "NO"])
+    table("Per-step latency (model update + QP build + solve); 'first' is step 0 with its "
+          "setup, not in the statistics",
+          ["controller", "daqp med", "p95", "max", "first", "osqp med", "p95", "clarabel med",
+           "p95", "osqp/daqp", "clar/daqp", "target"], rows)
 
     scale_rows = []
     for p in (10, 20, 40, 80):

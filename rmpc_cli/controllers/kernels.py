@@ -1,5 +1,8 @@
 """Error maps of the bicycle's horizon QP in a few array operations (the fast path's build).
 
+Every numpy call on these tiny arrays costs about a microsecond, whatever its size, so the
+maps are written to need few calls: constant matrices are built once per controller.
+
 An error map (see :mod:`rmpc_cli.controllers.condensed`) is a (p, m + 1) array whose row k
 is one weighted error at prediction step k + 1 as an affine function ``row @ [1, U]`` of the
 blocked moves. Building it by condensing the generic ``z+ = A z + B u + c`` sequence costs
@@ -20,7 +23,9 @@ measured position ``s``)::
 
     e_k = tv sum_{i<=k} [cos(hh_i - th_k) phi_i + sin(hh_i - th_k)] + n_k . (s - q_k)
 
-with ``n_k = (-sin th_k, cos th_k)``: one (p, p) matrix product.
+with ``n_k = (-sin th_k, cos th_k)``. With one model for the horizon (``hh`` constant) the
+cosine factors out of the sum (:meth:`PositionKernel.point_maps`); along a plan the x and y
+sums are formed first and projected on the normals (:class:`AlongPlan`).
 
 Velocity form (``velocity``). The increments ``ds = (dx, dy, dpsi)`` follow
 ``ds+ = (I + N) ds + B w`` with one linearization (at the measured heading and the last
@@ -59,76 +64,96 @@ def normal_offset(window: Window, measured: FloatArray) -> tuple[FloatArray, Flo
     return off, sn, cs
 
 
-class StackedXY:
-    """Lateral error map from per-step headings and heading deviations, without (p, p)
-    transcendental functions.
+class AlongPlan:
+    """Lateral error map of the position form linearized along the Euler re-simulation of a
+    nominal input sequence, with ONE trigonometric call per step.
 
-    With ``phi`` (p, m + 1) the deviation map and ``hh`` (p,) the linearization headings,
-    the position increments are ``tv (-sin hh_i phi_i + cos hh_i, cos hh_i phi_i + sin hh_i)``
-    (the affine part in the free column). x and y are stacked into one (2p, m + 1) array so
-    one product with ``blockdiag(L, L)`` sums them and one with ``[diag(-sin th),
-    diag(cos th)]`` projects them on the reference normals.
+    The nominal headings are ``pt_k = psi0 + kr sum_{j<k} sin u_j`` and the linearization
+    headings ``hh_i = pt_i + u_i``. With ``phi`` the deviation map (``phi_i = dw_i +
+    sum_{j<i} b_j dw_j`` on the nominal trajectory), the position increments are
+    ``tv (-sin hh_i phi_i + cos hh_i, cos hh_i phi_i + sin hh_i)``, so x and y are stacked into
+    one (2p, m + 1) array: one product with ``blockdiag(L, L)`` sums them and one with
+    ``[diag(-sin th), diag(cos th)]`` projects them on the reference normals. Every angle
+    the step needs is one affine map of ``v = [sin u; u; th; psi0; 1]``, so a single
+    ``cos(W v)`` gives ``(-sin hh, cos hh, cos hh, sin hh, cos u, -sin th, cos th)``.
 
     Parameters
     ----------
     hz : Horizon
         Constant matrices of the horizons.
+    kr : float
+        ``Ts V / l_r``, rad per rad of sin(beta).
     tv : float
         ``Ts V``, m.
     scale : float
         Factor on the lateral error (:attr:`CondensedQP.lat_scale`).
     """
 
-    def __init__(self, hz: Horizon, tv: float, scale: float) -> None:
+    def __init__(self, hz: Horizon, kr: float, tv: float, scale: float) -> None:
         p = hz.p
-        rows = np.arange(p)
-        self.p = p
-        self._twice = np.concatenate([rows, rows])
-        self._four = np.concatenate([rows, rows, rows, rows])
+        eye = np.eye(p)
+        zero = np.zeros((p, p))
         quarter = 0.5 * math.pi
-        # cos(hh + (pi/2, 0, 0, -pi/2)) = (-sin hh, cos hh, cos hh, sin hh)
-        self._phase4 = np.repeat([quarter, 0.0, 0.0, -quarter], p)
-        # cos(th + (pi/2, 0)) = (-sin th, cos th): the normal's components
-        self._phase2 = np.repeat([quarter, 0.0], p)
-        self._scale2 = np.full(2 * p, scale)
+        rise = hz.cum[:-1] * kr  # pt_i - psi0 from sin u
+        ones, col0 = np.ones((p, 1)), np.zeros((p, 1))
+
+        def block(on_sin: FloatArray, on_u: FloatArray, on_th: FloatArray, on_psi0: FloatArray,
+                  phase: float) -> FloatArray:
+            return np.hstack([on_sin, on_u, on_th, on_psi0, np.full((p, 1), phase)])
+
+        hh_rows = [block(rise, eye, zero, ones, ph) for ph in (quarter, 0.0, 0.0, -quarter)]
+        self._angles = np.vstack([*hh_rows, block(zero, eye, zero, col0, 0.0),
+                                  block(zero, zero, eye, col0, quarter),
+                                  block(zero, zero, eye, col0, 0.0)])
+        self._v = np.zeros(3 * p + 2)
+        self._v[-1] = 1.0
+        self.p = p
+        self._twice = np.concatenate([np.arange(p), np.arange(p)])
         self._sum2 = np.zeros((2 * p, 2 * p))
         self._sum2[:p, :p] = tv * hz.lower
         self._sum2[p:, p:] = tv * hz.lower
+        self._scale = scale
         self._xy_index = np.repeat([0, 1], p)
         self._project = np.zeros((p, 2 * p))
+        rows = np.arange(p)
         self._diagonals = np.concatenate([rows * (2 * p) + rows, rows * (2 * p) + p + rows])
 
-    def lateral(self, hh: FloatArray, phi: FloatArray, window: Window,
+    def trig(self, u_nom: FloatArray, th: FloatArray, psi0: float) -> FloatArray:
+        """``(-sin hh, cos hh, cos hh, sin hh, cos u, -sin th, cos th)``, shape (7p,)."""
+        p = self.p
+        v = self._v
+        np.sin(u_nom, out=v[:p])
+        v[p:2 * p] = u_nom
+        v[2 * p:3 * p] = th
+        v[3 * p] = psi0
+        out: FloatArray = np.cos(np.dot(self._angles, v))
+        return out
+
+    def lateral(self, trig: FloatArray, phi: FloatArray, window: Window,
                 measured: FloatArray) -> FloatArray:
         """Scaled lateral error map (p, m + 1).
 
         Parameters
         ----------
-        hh : ndarray, shape (p,)
-            Heading plus input of each step's linearization, rad.
+        trig : ndarray, shape (7p,)
+            :meth:`trig` of the step.
         phi : ndarray, shape (p, m + 1)
             Deviation ``psi_i + u_i - hh_i`` as an affine map of the moves, rad.
         window, measured
             As for :meth:`PositionKernel.trajectory_maps`.
         """
         p = self.p
-        ang = hh[self._four]
-        ang += self._phase4
-        trig = np.cos(ang)
         inc = phi[self._twice]
         inc *= trig[: 2 * p, None]
-        inc[:, 0] += trig[2 * p:]
+        inc[:, 0] += trig[2 * p: 4 * p]
         xy = np.dot(self._sum2, inc)  # (x; y) in the local frame
         rel = measured[self._xy_index]
         rel -= window.points.T.ravel()
         xy[:, 0] += rel  # relative to the reference points
-        nrm = window.headings[self._twice]
-        nrm += self._phase2
-        nrm = np.cos(nrm)
-        nrm *= self._scale2
         project = self._project
-        project.flat[self._diagonals] = nrm
+        project.flat[self._diagonals] = trig[5 * p:]
         lat: FloatArray = np.dot(project, xy)
+        lat *= self._scale
         return lat
 
 
@@ -152,7 +177,6 @@ class PositionKernel:
 
     def __init__(self, hz: Horizon, bike: Bicycle, ts: float, qp: CondensedQP,
                  fixed_input: float | None = None) -> None:
-        p = hz.p
         tv = ts * bike.speed
         self.qp = qp
         self.hz = hz
@@ -163,11 +187,8 @@ class PositionKernel:
         self._tvl_rows = hz.count * (tv * qp.lat_scale)  # row sums of _tvl
         self._strict = hz.strict
         self._strict_kr = hz.strict * self.kr
-        # [kr cum | 1] @ [sin u; psi0]: the Euler headings psi0 + kr sum_{j<k} sin u_j
-        self._cum_kr1 = np.concatenate([hz.cum * self.kr, np.ones((p + 1, 1))], axis=1)
-        self._sines = np.empty(p + 1)
         self._inputs = hz.augmented(hz.blocking)  # dw = [-uh | blocking]
-        self._xy = StackedXY(hz, tv, qp.lat_scale)
+        self._along = AlongPlan(hz, self.kr, tv, qp.lat_scale)
         self._fixed: tuple[float, FloatArray, FloatArray] | None = None
         if fixed_input is not None:
             self._inputs[:, 0] = -fixed_input
@@ -193,21 +214,19 @@ class PositionKernel:
         measured : ndarray, shape (3,)
             Measured state (x, y, psi).
         """
-        sines = self._sines
-        np.sin(u_nom, out=sines[:-1])
-        sines[-1] = psi0
-        nominal = np.dot(self._cum_kr1, sines)  # Euler headings pt_0..pt_p
-        hh = nominal[:-1] + u_nom
+        p = self.hz.p
+        along = self._along
+        trig = along.trig(u_nom, window.headings, psi0)
         inputs = self._inputs
         inputs[:, 0] = -u_nom
-        bq = self._strict_kr * np.cos(u_nom)  # strict lower part of b_j, j < i
-        qd = np.dot(bq, inputs)
+        qd = np.dot(self._strict_kr * trig[4 * p: 5 * p], inputs)  # sum_{j<i} b_j dw_j
         phi = qd + inputs
-        lat = self._xy.lateral(hh, phi, window, measured)
+        lat = along.lateral(trig, phi, window, measured)
         if self.head_scale <= 0:
             return lat, None
-        qd += (self.kr * np.cos(u_nom))[:, None] * inputs
-        return lat, self._heading(qd, nominal[1:], window.headings, psi0)
+        qd += (self.kr * trig[4 * p: 5 * p])[:, None] * inputs
+        nominal = psi0 + np.dot(self.hz.cum[1:], np.sin(u_nom)) * self.kr  # pt_1..pt_p
+        return lat, self._heading(qd, nominal, window.headings, psi0)
 
     def point_maps(self, psi0: float, u_lin: float, psi_lin: float, window: Window,
                    measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
