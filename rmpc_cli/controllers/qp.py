@@ -3,6 +3,10 @@
 :class:`CvxpyQP` declares the problem of :mod:`rmpc_cli.controllers.base` ONCE with
 ``cp.Parameter`` objects (DPP); each solve only assigns values. It is the definition of
 every controller's problem; faster solvers must reproduce its answers.
+
+CVXPY is imported only when a :class:`CvxpyQP` is built or solved (or
+:func:`installed_solvers` is called): it costs about a second to import, and the default
+fast path (condensed QP + DAQP) never needs it.
 """
 
 from __future__ import annotations
@@ -11,7 +15,6 @@ import warnings
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import cvxpy as cp
 import numpy as np
 
 from rmpc_cli.plant import FloatArray
@@ -109,10 +112,21 @@ class QPSolver(Protocol):
         ...
 
 
-CVXPY_STATUS = {
-    cp.OPTIMAL: "optimal",
-    cp.OPTIMAL_INACCURATE: "inaccurate",
-}
+def cvxpy_status() -> dict[str, str]:
+    """CVXPY statuses that give a usable answer, mapped to ours (other statuses fail)."""
+    import cvxpy as cp
+
+    return {
+        cp.OPTIMAL: "optimal",
+        cp.OPTIMAL_INACCURATE: "inaccurate",
+    }
+
+
+def __getattr__(name: str) -> Any:
+    """``CVXPY_STATUS``, built (importing CVXPY) when first asked for."""
+    if name == "CVXPY_STATUS":
+        return cvxpy_status()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class CvxpyQP:
@@ -130,6 +144,8 @@ class CvxpyQP:
 
     def __init__(self, structure: QPStructure, solver: str = "osqp",
                  warm_start: bool = True) -> None:
+        import cvxpy as cp
+
         st = structure
         self.structure = st
         self.name = solver.lower()
@@ -188,6 +204,8 @@ class CvxpyQP:
 
     def solve(self, data: QPData) -> QPSolution:
         """Assign and solve; a solver error or a non-optimal status is a failed solve."""
+        import cvxpy as cp
+
         self.assign(data)
         opts: dict[str, Any] = dict(OSQP_SETTINGS) if self.name == "osqp" else {}
         try:
@@ -201,7 +219,7 @@ class CvxpyQP:
                 self._solve(opts, False)
             except (cp.error.SolverError, ValueError, ArithmeticError):
                 return QPSolution(None, "failed", 0)
-        status = CVXPY_STATUS.get(self.problem.status, "failed")
+        status = cvxpy_status().get(self.problem.status, "failed")
         stats = self.problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
         if status == "failed" or self.u.value is None:
@@ -212,4 +230,6 @@ class CvxpyQP:
 
 def installed_solvers() -> list[str]:
     """Lower-case names of the CVXPY solvers installed here."""
+    import cvxpy as cp
+
     return sorted(s.lower() for s in cp.installed_solvers())
