@@ -303,8 +303,10 @@ def sweep(
             block = data.get("sweep") if isinstance(data.get("sweep"), dict) else {}
             grid = sw.plan(data, base_dir, sw.build_params(params, values, block or {}, source),
                            out_dir, source)
-            executor = Executor(workers or default_workers(), scheduler)
-            with SweepProgress(f"sweep {grid.name}") as progress, executor:
+            executor = Executor(workers or default_workers(), scheduler,
+                                preload=() if no_plots else ("rmpc_cli.plots",))
+            # The executor first: it forks its workers before the progress bar's thread runs.
+            with executor, SweepProgress(f"sweep {grid.name}") as progress:
                 sw.execute_plans([grid], out_dir, executor, resume=resume,
                                  plots=not no_plots, on_progress=progress)
             summary = sw.write_summary(grid, out_dir)
@@ -392,8 +394,9 @@ def reproduce(
 
     try:
         with guarded(debug):
-            executor = Executor(workers or default_workers())
-            with SweepProgress("reproduce") as progress, executor:
+            executor = Executor(workers or default_workers(), preload=("rmpc_cli.plots",))
+            # The executor first: it forks its workers before the progress bar's thread runs.
+            with executor, SweepProgress("reproduce") as progress:
                 plans, report = run_all(Path.cwd(), out_dir, executor, quick=quick,
                                         on_progress=progress)
             out.print(f"report: {report / 'REPORT.md'}")

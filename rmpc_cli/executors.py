@@ -5,15 +5,23 @@ folder its files are relative to) and returns a :class:`TaskResult` (the run's a
 metrics and, on request, its figures as PNG bytes). The parent process writes every file, so
 Dask workers need no shared disk, and neither worker identity nor completion order can change
 a result: the simulation is deterministic and results are keyed by task index.
+
+Local workers start by plain ``fork`` when that is safe (Linux, and this process runs no
+other Python thread): they then inherit every module the parent has imported and start in
+milliseconds. :class:`Executor` forks them when it is entered, before the caller starts a
+progress-bar thread. Otherwise they start from a ``forkserver`` (or by ``spawn``).
 """
 
 from __future__ import annotations
 
+import importlib
 import io
 import math
 import multiprocessing
 import os
 import signal
+import sys
+import threading
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -86,17 +94,32 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-#: modules the fork server imports once, so that forked workers start warm
+#: modules the fork server imports once, so that workers forked from it start warm
 PRELOAD = ["rmpc_cli.executors", "rmpc_cli.experiment"]
 
 
-def pool_context() -> BaseContext:
-    """``forkserver`` where available (workers fork from a clean, single-threaded server that
-    has imported rmpc once), else ``spawn``. Never plain ``fork``: the parent runs threads
-    (the progress bar), and forking a threaded process can deadlock."""
+def fork_is_safe() -> bool:
+    """Whether plain ``fork`` is safe now: Linux, and no Python thread but this one.
+
+    Forking a process that runs other threads can deadlock the child (a lock held by a
+    thread that does not exist there). Native threads are not counted: OpenBLAS (NumPy's)
+    stops its thread pool before a fork and restarts it on demand. macOS is excluded
+    (system libraries there are not fork-safe; Python defaults to ``spawn`` there).
+    """
+    return (sys.platform.startswith("linux")
+            and "fork" in multiprocessing.get_all_start_methods()
+            and threading.active_count() == 1)
+
+
+def pool_context(preload: Sequence[str] = ()) -> BaseContext:
+    """``fork`` when :func:`fork_is_safe`; else ``forkserver`` where available (workers fork
+    from a clean, single-threaded server that has imported :data:`PRELOAD` and
+    ``preload``), else ``spawn``."""
+    if fork_is_safe():
+        return multiprocessing.get_context("fork")
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
+        ctx.set_forkserver_preload([*PRELOAD, *preload])
         return ctx
     return multiprocessing.get_context("spawn")
 
@@ -116,19 +139,27 @@ class Executor:
         :func:`pool_context`).
     scheduler : str or None
         Address of a Dask scheduler (``tcp://host:8786``); overrides ``workers``.
+    preload : sequence of str
+        Modules the local workers will need beyond :data:`PRELOAD` (``rmpc_cli.plots`` when
+        they render figures): imported before the workers start, so that they inherit them.
 
-    Use as a context manager: leaving it early (an exception, Ctrl-C) cancels pending work
-    and stops the local worker processes.
+    Use as a context manager: entering starts the local workers if they can be forked now
+    (:func:`fork_is_safe`), so enter it before starting any thread. Leaving it early (an
+    exception, Ctrl-C) cancels pending work and stops the local worker processes.
     """
 
-    def __init__(self, workers: int = 1, scheduler: str | None = None) -> None:
+    def __init__(self, workers: int = 1, scheduler: str | None = None,
+                 preload: Sequence[str] = ()) -> None:
         if workers < 1:
             raise UserError(f"--workers: must be at least 1 (got {workers})")
         self.workers = workers
         self.scheduler = scheduler
+        self.preload = tuple(preload)
         self._pool: ProcessPoolExecutor | None = None
         self._client: Any = None
         self._futures: list[Any] = []
+        #: the start method of the local workers, once started (``fork``, ``forkserver``...)
+        self.start_method: str | None = None
 
     def __enter__(self) -> Executor:
         if self.scheduler is not None:
@@ -142,6 +173,8 @@ class Executor:
             except (OSError, TimeoutError, ValueError) as exc:
                 raise UserError(
                     f"--scheduler {self.scheduler}: cannot connect: {exc}") from None
+        elif self.workers > 1 and fork_is_safe():
+            self._start_pool(self.workers)
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
@@ -181,12 +214,28 @@ class Executor:
         else:
             yield from self._run_pool(tasks)
 
+    def _start_pool(self, workers: int) -> ProcessPoolExecutor:
+        """Start the local pool; forked workers are all started now."""
+        ctx = pool_context(self.preload)
+        method = ctx.get_start_method()
+        if method == "fork":
+            for module in (*PRELOAD, *self.preload):
+                importlib.import_module(module)  # the workers inherit them
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                   initializer=_ignore_sigint)
+        self._pool, self.start_method = pool, method
+        if method == "fork":
+            # The first submit forks every worker (ProcessPoolExecutor does so for fork
+            # before it starts its manager thread), while this process is single-threaded.
+            pool.submit(os.getpid)
+        return pool
+
     def _run_pool(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
-        self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)),
-                                         mp_context=pool_context(),
-                                         initializer=_ignore_sigint)
+        pool = self._pool
+        if pool is None:
+            pool = self._start_pool(min(self.workers, len(tasks)))
         pending: dict[Future[TaskResult], int] = {
-            self._pool.submit(compute, task): task.index for task in tasks}
+            pool.submit(compute, task): task.index for task in tasks}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from rmpc_cli.executors import TaskResult
 from rmpc_cli.experiment import Outcome, run_experiment
 from rmpc_cli.spec import ExperimentSpec, validate_data
+from rmpc_cli.sweep import TIMING_COLUMNS
 
 
 def make_spec(**blocks: Any) -> ExperimentSpec:
@@ -21,3 +27,21 @@ def make_spec(**blocks: Any) -> ExperimentSpec:
 def run_in_memory(**blocks: Any) -> Outcome:
     """Run a spec without writing anything."""
     return run_experiment(make_spec(**blocks), Path(), None, plots=False)
+
+
+def fingerprint(results: Iterable[TaskResult]) -> list[Any]:
+    """What must not depend on the executor, bit for bit and as plain (JSON) data: every
+    column but ``solve_time_s`` (float and int columns as their bytes), the metrics but the
+    wall-time ones, and the spec. Raises if a result is an error."""
+    prints: list[Any] = []
+    for r in sorted(results, key=lambda r: r.index):
+        if r.error or r.run is None or r.metrics is None:
+            raise AssertionError(f"task {r.index} failed: {r.error}")
+        columns: dict[str, Any] = {}
+        for key, value in r.run.data.items():
+            if key != "solve_time_s":
+                arr = np.asarray(value)
+                columns[key] = arr.tobytes().hex() if arr.dtype.kind in "fiub" else arr.tolist()
+        metrics = {k: v for k, v in r.metrics.items() if k not in TIMING_COLUMNS}
+        prints.append([r.index, columns, json.dumps(metrics, sort_keys=True), r.run.spec])
+    return prints

@@ -1,0 +1,301 @@
+"""Local executors: lazy imports in workers, the start method, identical results, Ctrl-C.
+
+Import checks and start-method checks run in fresh interpreters (``python -c``): this test
+process has imported CVXPY and may run threads (a Dask cluster, say).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rmpc_cli.executors import Executor, Task, fork_is_safe, pool_context
+from tests.helpers import fingerprint
+
+LINUX = sys.platform.startswith("linux")
+ROOT = Path(__file__).resolve().parents[1]  # so that ``tests.helpers`` imports
+HEAVY = ("cvxpy", "scipy", "matplotlib")
+
+
+def task_data(solver: str = "default", duration: float = 2.0, alpha: float = 1.0,
+              noise: float = 0.05) -> dict[str, Any]:
+    return {
+        "name": "texec",
+        "controller": {"model": "weight_tuning", "ts": 0.2, "horizon": 10,
+                       "control_horizon": 5, "alpha": alpha, "solver": solver},
+        "reference": {"shape": "step", "amplitude": 1.0, "t_step": 0.5},
+        "disturbance": {"output_noise_std": noise, "seed": 3},
+        "simulation": {"duration": duration},
+    }
+
+
+def python(code: str, *args: str, timeout: float = 120) -> Any:
+    """Run ``code`` in a fresh interpreter; it prints one JSON document, returned here."""
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(code), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, check=False)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------- lazy imports
+
+
+PROBE = """
+import json, os, sys
+from rmpc_cli.executors import Executor, Task
+
+HEAVY = {heavy!r}
+
+def loaded(_):
+    return os.getpid(), sorted(m for m in HEAVY if m in sys.modules)
+
+if __name__ == "__main__":
+    data = json.loads(sys.argv[1])
+    tasks = [Task(i, data, ".") for i in range(4)]
+    with Executor(2) as ex:
+        results = list(ex.run(tasks))
+        # ask the workers themselves (several probes, so that both answer)
+        probes = [ex._pool.submit(loaded, i).result() for i in range(8)]
+    print(json.dumps({{"errors": [r.error for r in results], "method": ex.start_method,
+                       "parent": loaded(0)[1], "workers": dict(probes)}}))
+"""
+
+
+@pytest.mark.parametrize(("solver", "expect_cvxpy"), [("default", False), ("osqp", True)])
+def test_a_daqp_worker_never_imports_cvxpy(solver: str, expect_cvxpy: bool) -> None:
+    """Workers of a default-solver sweep hold no CVXPY, SciPy or matplotlib; an osqp
+    sweep does import CVXPY in its workers (so the check can see it)."""
+    out = python(PROBE.format(heavy=HEAVY), json.dumps(task_data(solver)))
+    assert out["errors"] == [""] * 4
+    assert out["parent"] == [], "planning a sweep must not import them either"
+    assert out["workers"], "no worker answered"
+    # every worker of a default sweep is free of them; some worker of an osqp sweep ran one
+    assert any("cvxpy" in mods for mods in out["workers"].values()) is expect_cvxpy
+    for mods in out["workers"].values():
+        assert "matplotlib" not in mods
+        assert ("scipy" in mods) is ("cvxpy" in mods), "scipy comes with cvxpy, not alone"
+
+
+def test_cli_start_does_not_import_cvxpy(tmp_path: Path) -> None:
+    """``rmpc validate`` (which resolves the spec) and the sweep machinery stay light."""
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(json.dumps(task_data()), encoding="utf-8")
+    out = python(f"""
+        import json, sys
+        from typer.testing import CliRunner
+        from rmpc_cli.cli import app
+        import rmpc_cli.executors, rmpc_cli.sweep
+        result = CliRunner().invoke(app, ["validate", {str(spec)!r}])
+        print(json.dumps({{"code": result.exit_code,
+                          "loaded": sorted(m for m in {HEAVY!r} if m in sys.modules)}}))
+    """)
+    assert out == {"code": 0, "loaded": []}
+
+
+def test_cvxpy_solvers_still_work_and_import_cvxpy_on_demand() -> None:
+    out = python("""
+        import json, sys
+        from rmpc_cli.controllers import qp
+        before = "cvxpy" in sys.modules
+        status = qp.CVXPY_STATUS
+        print(json.dumps({"before": before, "after": "cvxpy" in sys.modules,
+                          "status": status, "solvers": qp.installed_solvers()}))
+    """)
+    assert out["before"] is False
+    assert out["after"] is True
+    assert out["status"] == {"optimal": "optimal", "optimal_inaccurate": "inaccurate"}
+    assert {"osqp", "clarabel"} <= set(out["solvers"])
+
+
+# --------------------------------------------------------------------------- start method
+
+
+@pytest.fixture
+def busy_thread() -> Iterator[threading.Thread]:
+    """Another Python thread running in this process for the duration of a test."""
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait, daemon=True)
+    thread.start()
+    try:
+        yield thread
+    finally:
+        stop.set()
+        thread.join()
+
+
+def test_no_fork_while_another_thread_runs(busy_thread: threading.Thread) -> None:
+    assert not fork_is_safe()
+    assert pool_context().get_start_method() in ("forkserver", "spawn")
+    with Executor(2) as ex:
+        assert ex.start_method is None, "workers must not be forked now"
+        results = list(ex.run([Task(i, task_data(duration=1.0), ".") for i in range(2)]))
+        assert ex.start_method in ("forkserver", "spawn")
+    assert [r.error for r in results] == ["", ""]
+
+
+@pytest.mark.skipif(not LINUX, reason="plain fork is used on Linux only")
+def test_fork_when_single_threaded_and_workers_start_on_enter() -> None:
+    """Entering the executor forks every worker at once, so that a thread started after
+    (the progress bar) cannot be running at fork time."""
+    out = python("""
+        import json, multiprocessing, threading
+        from rmpc_cli.executors import Executor, Task, fork_is_safe
+        data = {"name": "t", "controller": {"model": "weight_tuning"},
+                "reference": {"shape": "step"}, "simulation": {"duration": 1.0}}
+        safe = fork_is_safe()
+        with Executor(2) as ex:
+            method = ex.start_method
+            workers = len(multiprocessing.active_children())
+            stop = threading.Event()
+            threading.Thread(target=stop.wait, daemon=True).start()  # like the progress bar
+            results = list(ex.run([Task(i, data, ".") for i in range(3)]))
+            stop.set()
+        print(json.dumps({"safe": safe, "method": method, "workers": workers,
+                          "errors": [r.error for r in results]}))
+    """)
+    assert out == {"safe": True, "method": "fork", "workers": 2, "errors": ["", "", ""]}
+
+
+@pytest.mark.skipif(not LINUX, reason="plain fork is used on Linux only")
+def test_the_sweep_command_forks_its_workers_before_the_progress_bar(tmp_path: Path) -> None:
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(json.dumps(task_data(duration=1.0)), encoding="utf-8")
+    out = python(f"""
+        import json, threading
+        from typer.testing import CliRunner
+        from rmpc_cli import executors
+        from rmpc_cli.cli import app
+        seen = []
+        start = executors.Executor._start_pool
+        def spy(self, workers):
+            seen.append(threading.active_count())
+            pool = start(self, workers)
+            seen.append(self.start_method)
+            return pool
+        executors.Executor._start_pool = spy
+        result = CliRunner().invoke(app, ["sweep", "alpha", "--spec", {str(spec)!r},
+                                          "--values", "1,2,3", "--workers", "2",
+                                          "--no-plots", "--out", {str(tmp_path / "out")!r}])
+        print(json.dumps({{"code": result.exit_code, "seen": seen}}))
+    """)
+    assert out == {"code": 0, "seen": [1, "fork"]}
+
+
+# --------------------------------------------------------------------------- results
+
+
+TASKS = [task_data(alpha=alpha, noise=noise)
+         for alpha, noise in [(0.5, 0.0), (0.5, 0.05), (2.8, 0.0), (2.8, 0.05), (1.0, 0.02)]]
+
+
+def _tasks() -> list[Task]:
+    return [Task(i, data, ".") for i, data in enumerate(TASKS)]
+
+
+def test_results_are_bit_identical_in_process_and_from_a_forkserver(
+        busy_thread: threading.Thread) -> None:
+    with Executor(1) as ex:
+        serial = fingerprint(ex.run(_tasks()))
+    with Executor(2) as ex:
+        served = fingerprint(ex.run(_tasks()))
+        assert ex.start_method in ("forkserver", "spawn")
+    assert served == serial
+    assert len({p[2] for p in serial}) == len(TASKS), "the tasks should differ"
+
+
+@pytest.mark.skipif(not LINUX, reason="plain fork is used on Linux only")
+def test_results_are_bit_identical_in_process_and_forked() -> None:
+    out = python("""
+        import json, sys
+        from rmpc_cli.executors import Executor, Task
+        from tests.helpers import fingerprint
+        tasks = [Task(i, d, ".") for i, d in enumerate(json.loads(sys.argv[1]))]
+        with Executor(1) as ex:
+            serial = fingerprint(ex.run(tasks))
+        with Executor(2) as ex:
+            forked = fingerprint(ex.run(tasks))
+            method = ex.start_method
+        print(json.dumps({"method": method, "serial": serial, "forked": forked}))
+    """, json.dumps(TASKS))
+    assert out["method"] == "fork"
+    assert out["forked"] == out["serial"]
+    with Executor(1) as ex:  # and this process computes the same
+        assert fingerprint(ex.run(_tasks())) == out["serial"]
+
+
+# --------------------------------------------------------------------------- Ctrl-C
+
+
+SLOW = """\
+name: tslow
+controller: {model: weight_tuning, ts: 0.05, horizon: 20, control_horizon: 5}
+reference: {shape: sine, amplitude: 1.0, frequency: 0.1}
+simulation: {duration: 60.0}
+"""
+
+
+def _stat(pid: int) -> list[str] | None:
+    """Fields of ``/proc/PID/stat`` after the command name (state, ppid, ...)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text(encoding="utf-8").rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            fields = _stat(int(entry.name))
+            if fields is not None and fields[1] == str(pid):
+                kids.add(int(entry.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    fields = _stat(pid)
+    return fields is not None and fields[0] != "Z"
+
+
+@pytest.mark.skipif(not LINUX, reason="reads /proc")
+def test_ctrl_c_stops_a_two_worker_sweep_and_its_workers(tmp_path: Path) -> None:
+    spec = tmp_path / "slow.yaml"
+    spec.write_text(SLOW, encoding="utf-8")
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "rmpc_cli", "sweep", "alpha", "--spec", str(spec),
+           "--values", "0.5,1,1.5,2,2.5,3,3.5,4", "--workers", "2", "--no-plots",
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        workers: set[int] = set()
+        deadline = time.monotonic() + 60
+        while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            workers = _children(proc.pid)
+            time.sleep(0.05)
+        assert len(workers) >= 2, "the workers did not start"
+        time.sleep(0.3)  # let them compute
+        os.kill(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stderr
+    assert "Traceback" not in stderr
+    deadline = time.monotonic() + 30
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers), "a worker outlived the sweep"
+    assert not (out / "tslow" / "summary.csv").exists()
