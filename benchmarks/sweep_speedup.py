@@ -10,8 +10,10 @@ each repeated (1 and 2 workers interleaved, so that a change in machine load hit
 
 The table shows the median wall time of the repeats (and the fastest), runs per second, the
 speedup of the medians (and of the fastest), and the CPU other processes used meanwhile (in
-cores, from ``/proc/stat``): on a shared machine a busy neighbour distorts the timings, and
-the benchmark says so. The 1- and 2-worker results are checked to be identical (timing
+cores: the machine's busy time from ``/proc/stat`` less the CPU of this process and of the
+descendants it reaps): on a shared machine a busy neighbour distorts the timings, and the
+benchmark says so. (Workers a forkserver starts are not reaped here: with that start
+method their CPU counts as "other".) The 1- and 2-worker results are checked to be identical (timing
 metrics aside).
 
 Run ``python benchmarks/sweep_speedup.py [--quick] [--plots] [--repeat N] [--spec step|sine]``.
