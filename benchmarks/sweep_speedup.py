@@ -12,11 +12,13 @@ The table shows the median wall time of the repeats (and the fastest), runs per 
 speedup of the medians (and of the fastest), and the CPU other processes used meanwhile (in
 cores: the machine's busy time from ``/proc/stat`` less the CPU of this process and of the
 descendants it reaps): on a shared machine a busy neighbour distorts the timings, and the
-benchmark says so. (Workers a forkserver starts are not reaped here: with that start
-method their CPU counts as "other".) The 1- and 2-worker results are checked to be identical (timing
-metrics aside).
+benchmark says so. Before each 1-vs-2 pair it waits for an idle machine (``--idle-wait``),
+and it redoes a pair that other processes disturbed (``--retries``). (Workers a forkserver
+starts are not reaped here: with that start method their CPU counts as "other".) The 1- and
+2-worker results are checked to be identical (timing metrics aside).
 
-Run ``python benchmarks/sweep_speedup.py [--quick] [--plots] [--repeat N] [--spec step|sine]``.
+Run ``python benchmarks/sweep_speedup.py [--quick] [--plots] [--repeat N] [--spec step|sine]
+[--retries N] [--idle-wait S]``.
 """
 
 from __future__ import annotations
@@ -164,15 +166,52 @@ def _others(sample: Sample) -> str:
     return "?" if sample.others is None else f"{sample.others:.2f}"
 
 
-def measure(label: str, fn: Callable[[int], object], repeat: int) -> dict[int, list[Sample]]:
+def _busy(sample: Sample) -> bool:
+    return sample.others is not None and sample.others > BUSY_CORES
+
+
+def wait_idle(max_wait: float) -> bool:
+    """Wait (up to ``max_wait`` s) until other processes use under BUSY_CORES for 2 s."""
+    deadline = time.monotonic() + max_wait
+    while True:
+        busy0, own0 = _machine_busy_s(), _own_cpu_s()
+        if busy0 is None:
+            return True
+        time.sleep(2.0)
+        busy1, own1 = _machine_busy_s(), _own_cpu_s()
+        if busy1 is not None and (busy1 - busy0 - (own1 - own0)) / 2.0 <= BUSY_CORES:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+
+
+@dataclass(frozen=True)
+class Policy:
+    """How hard to try for undisturbed timings on a shared machine."""
+
+    repeat: int
+    retries: int  # redos of a disturbed 1-vs-2 pair, per repeat
+    idle_wait: float  # seconds to wait for an idle machine before a pair
+
+
+def measure(label: str, fn: Callable[[int], object], policy: Policy,
+            ) -> dict[int, list[Sample]]:
     samples: dict[int, list[Sample]] = {1: [], 2: []}
-    for i in range(repeat):
-        for workers in (1, 2):
-            samples[workers].append(timed(functools.partial(fn, workers)))
-        one, two = samples[1][-1], samples[2][-1]
-        print(f"  {label}: repeat {i + 1}/{repeat}: 1 worker {one.wall:.2f} s, "
-              f"2 workers {two.wall:.2f} s  (CPU of other processes meanwhile: "
-              f"{_others(one)} / {_others(two)} cores)", flush=True)
+    for i in range(policy.repeat):
+        for attempt in range(policy.retries + 1):
+            if policy.idle_wait > 0:
+                wait_idle(policy.idle_wait)
+            one, two = (timed(functools.partial(fn, w)) for w in (1, 2))
+            disturbed = _busy(one) or _busy(two)
+            print(f"  {label}: repeat {i + 1}/{policy.repeat}: 1 worker {one.wall:.2f} s, "
+                  f"2 workers {two.wall:.2f} s  (CPU of other processes meanwhile: "
+                  f"{_others(one)} / {_others(two)} cores)"
+                  + ("  disturbed: redone" if disturbed and attempt < policy.retries else ""),
+                  flush=True)
+            if not disturbed or attempt == policy.retries:
+                break
+        samples[1].append(one)
+        samples[2].append(two)
     return samples
 
 
@@ -217,10 +256,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="repeats of each measurement")
     ap.add_argument("--plots", action="store_true",
                     help="also time the command with figures (rendered by the workers)")
+    ap.add_argument("--retries", type=int, default=2,
+                    help="redo a 1-vs-2 pair disturbed by other processes up to N times")
+    ap.add_argument("--idle-wait", type=float, default=30.0,
+                    help="wait up to S seconds for an idle machine before each pair")
     ap.add_argument("--quick", action="store_true",
-                    help="one repeat, no figures (about 15 s)")
+                    help="one repeat, no retries or waits, no figures (about 15 s)")
     args = ap.parse_args(argv)
     repeat = 1 if args.quick else max(1, args.repeat)
+    policy = Policy(repeat, 0 if args.quick else max(0, args.retries),
+                    0.0 if args.quick else max(0.0, args.idle_wait))
     plots = args.plots and not args.quick
     t_start = time.perf_counter()
     print(machine())
@@ -244,17 +289,17 @@ def main(argv: list[str] | None = None) -> int:
             return lambda w: cli_sweep(spec, values, w, root / f"out{next(counter)}", plots_on)
 
         measured["rmpc sweep --no-plots"] = measure("rmpc sweep --no-plots", cli(False),
-                                                    repeat)
+                                                    policy)
         if plots:
             measured["rmpc sweep (figures)"] = measure("rmpc sweep (figures)", cli(True),
-                                                       repeat)
+                                                       policy)
         data, base_dir, source = sw.load_base(spec)
         grid = sw.plan(data, base_dir, sw.build_params(["alpha"], [values], {}, source),
                        root / "unused", source)
         tasks = [Task(i, p.data, str(base_dir)) for i, p in enumerate(grid.points)]
         compute(tasks[0])  # warm up this process (first-call costs) before timing
         measured["executor alone"] = measure(
-            "executor alone", lambda w: executor_sweep(tasks, w, results), repeat)
+            "executor alone", lambda w: executor_sweep(tasks, w, results), policy)
         with Executor(2) as probe:
             list(probe.run(tasks[:2]))
             method = probe.start_method
