@@ -134,6 +134,8 @@ def integrate(
 ) -> FloatArray:
     """Advance the plant over one sample of ``ts`` s with ``beta`` held constant.
 
+    The array reference of :func:`advance` (which the closed loop uses: same numbers, faster).
+
     Parameters
     ----------
     method : {"rk4", "euler"}
@@ -151,3 +153,57 @@ def integrate(
             k4 = bike.derivative(state + h * k3, beta)
             state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return state
+
+
+def advance(
+    bike: Bicycle, x: float, y: float, psi: float, beta: float, ts: float, substeps: int,
+    method: str,
+) -> tuple[float, float, float]:
+    """:func:`integrate` in scalars: the closed loop's plant step, bit-identical to it.
+
+    The same IEEE operations in the same order as :func:`integrate` on arrays, without a numpy
+    call: the heading rate ``(V / l_r) sin(beta)`` is constant over the sample, so the RK4
+    stages ``k2`` and ``k3`` coincide (both are evaluated at ``psi + h/2 * dpsi``) and only the
+    heading enters the derivative.
+
+    Parameters
+    ----------
+    bike : Bicycle
+        The plant.
+    x, y, psi : float
+        State at the start of the sample (m, m, rad).
+    beta : float
+        Slip angle (rad), held over the sample.
+    ts : float
+        Sample time (s).
+    substeps : int
+        Equal sub-steps per sample, >= 1.
+    method : {"rk4", "euler"}
+        As in :func:`integrate` (anything but ``"euler"`` is RK4).
+
+    Returns
+    -------
+    tuple of float
+        ``(x, y, psi)`` (m, m, rad) at the end of the sample.
+    """
+    v = bike.speed
+    rate = v / bike.lr * math.sin(beta)
+    h = ts / substeps
+    if method == "euler":
+        dpsi = h * rate
+        for _ in range(substeps):
+            heading = psi + beta
+            x = x + h * (v * math.cos(heading))
+            y = y + h * (v * math.sin(heading))
+            psi = psi + dpsi
+        return x, y, psi
+    half, sixth = 0.5 * h, h / 6.0
+    mid, end = half * rate, h * rate
+    dpsi = sixth * (rate + 2.0 * rate + 2.0 * rate + rate)
+    for _ in range(substeps):
+        h1, h2, h4 = psi + beta, (psi + mid) + beta, (psi + end) + beta
+        c2, s2 = v * math.cos(h2), v * math.sin(h2)
+        x = x + sixth * (v * math.cos(h1) + 2.0 * c2 + 2.0 * c2 + v * math.cos(h4))
+        y = y + sixth * (v * math.sin(h1) + 2.0 * s2 + 2.0 * s2 + v * math.sin(h4))
+        psi = psi + dpsi
+    return x, y, psi

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -11,7 +12,7 @@ import numpy as np
 from rmpc_cli.controllers import Controller, build_controller, model_bicycle
 from rmpc_cli.controllers.base import STATUS_FAILED, STATUS_INACCURATE
 from rmpc_cli.disturbances import MeasurementNoise
-from rmpc_cli.plant import Bicycle, FloatArray, integrate
+from rmpc_cli.plant import Bicycle, FloatArray, advance
 from rmpc_cli.references.base import Reference
 from rmpc_cli.run import COLUMNS, Run
 from rmpc_cli.spec import ExperimentSpec, spec_to_data
@@ -73,44 +74,47 @@ def simulate(
                              dist.seed)
     tracker = reference.tracker(plant.speed)
     n_steps = step_count(spec)
-    log: dict[str, list[object]] = {name: [] for name in COLUMNS}
+    substeps, method = spec.plant.substeps, spec.plant.integrator
+    rows: list[tuple[object, ...]] = []   # one per step, in COLUMNS order
 
-    state: FloatArray = np.array([init.x, init.y, init.psi], dtype=float)
+    x, y, psi = float(init.x), float(init.y), float(init.psi)
+    state: FloatArray = np.array([x, y, psi])
     delta_prev = float(init.delta)
     ctrl.reset(state, model.beta_from_delta(delta_prev))
     run_status, message = "ok", ""
     start = time.perf_counter()
     for k in range(n_steps):
         t = k * ts
-        measured = noise.measure(state)
+        mx, my, mpsi = noise.measure_xyz(x, y, psi)
+        measured = np.array([mx, my, mpsi])
         result = ctrl.step(measured, tracker.window(t, measured, ts, horizon))
         delta = limits.project(model.delta_from_beta(result.beta), delta_prev)
         ctrl.applied(model.beta_from_delta(delta))
         beta = plant.beta_from_delta(delta)
         err = tracker.error(t, state)
-        row = (k, t, state[0], state[1], state[2], beta, delta, err.y_ref, measured[1],
-               err.error, result.solve_time_s, result.status, err.x_ref, measured[0],
-               measured[2], result.beta, result.iterations, err.progress)
-        for name, value in zip(COLUMNS, row, strict=True):
-            log[name].append(value)
+        rows.append((k, t, x, y, psi, beta, delta, err.y_ref, my, err.error,
+                     result.solve_time_s, result.status, err.x_ref, mx, mpsi, result.beta,
+                     result.iterations, err.progress))
         if on_step is not None:
             on_step(k + 1, n_steps)
-        state = integrate(plant, state, beta, ts, spec.plant.substeps, spec.plant.integrator)
+        x, y, psi = advance(plant, x, y, psi, beta, ts, substeps, method)
+        state = np.array([x, y, psi])
         delta_prev = delta
-        if not np.all(np.isfinite(state)):
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi)):
             run_status, message = "diverged", f"non-finite plant state after step {k}"
             break
     total = time.perf_counter() - start
 
+    columns = dict(zip(COLUMNS, zip(*rows, strict=True), strict=True))
     data: dict[str, object] = {}
-    for name, values in log.items():
+    for name, values in columns.items():
         if name == "status":
             data[name] = list(values)
         elif name in ("step", "iterations"):
             data[name] = np.asarray(values, dtype=np.int64)
         else:
             data[name] = np.asarray(values, dtype=float)
-    statuses = log["status"]
+    statuses = columns["status"]
     failures = sum(1 for s in statuses if s == STATUS_FAILED)
     if run_status == "ok" and failures:
         run_status = "solver_failures"

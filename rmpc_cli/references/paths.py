@@ -12,7 +12,8 @@ the straight extension), while :attr:`Path.length` is one lap, so a run lasts on
 Shape builders: :func:`lane_change`, :func:`double_lane_change` (ISO 3888-1, with cones),
 :func:`circle`, :func:`figure_eight`, :func:`waypoints` (from points, see
 :func:`load_waypoints`) and :func:`track` (our stand-in for the paper's Fig. 9). The closed loop
-uses them through :class:`PathReference` and its :class:`PathTracker`.
+uses them through :class:`PathReference` and its :class:`PathTracker`, whose per-step queries go
+to the path's :class:`~rmpc_cli.references.pathkernel.PathKernel` (the same numbers, faster).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import csv
 import math
 import pathlib
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -30,6 +32,7 @@ from scipy import interpolate
 
 from rmpc_cli.errors import ReferenceDataError
 from rmpc_cli.references.base import Drawing, ErrorSample, FloatArray, Window, unwrap_near
+from rmpc_cli.references.pathkernel import PathKernel
 
 DEFAULT_DS = 0.05
 """Default arc-length spacing (m) of a path's samples."""
@@ -82,6 +85,7 @@ class Path:
         self._n = int(pts.shape[0]) - 1
         self._span = float(self._n * self._ds)
         self._length = self._span if length is None else float(min(length, self._span))
+        self._fast: PathKernel | None = None
 
     @classmethod
     def from_points(cls, xy: ArrayLike, smoothing: float = 0.0, ds: float = DEFAULT_DS) -> Path:
@@ -116,6 +120,13 @@ class Path:
             return r, dr, ddr
 
         return _from_parametric(curve, 0.0, 1.0, ds)
+
+    @property
+    def kernel(self) -> PathKernel:
+        """Precomputed per-step queries (built on first use): same numbers as the methods here."""
+        if self._fast is None:
+            self._fast = PathKernel(self._xy, self._heading, self._tangent, self._kappa, self._ds)
+        return self._fast
 
     @property
     def length(self) -> float:
@@ -208,56 +219,22 @@ class Path:
         cross_track : float
             Signed distance (m) of ``point`` from the path normal to its heading at ``s``,
             positive when ``point`` lies to the LEFT of the direction of travel.
+
+        Raises
+        ------
+        ValueError
+            If the window is empty or the point is not finite.
         """
         p = np.asarray(point, dtype=float)[:2]
         lo, hi = s_hint - lookback, s_hint + lookahead
         if not hi > lo:
             raise ValueError(f"empty search window [{lo}, {hi}]")
-        idx = np.arange(max(math.floor(lo / self._ds) + 1, 0), min(math.ceil(hi / self._ds),
-                                                                   self._n + 1))
-        ends = np.array([self._at(lo)[:2], self._at(hi)[:2]])
-        s_c = np.concatenate([[lo], idx * self._ds, [hi]])
-        pts = np.vstack([ends[:1], self._xy[idx], ends[1:]])
-        seg = np.diff(pts, axis=0)
-        rel = p - pts[:-1]
-        frac = np.clip(np.sum(rel * seg, axis=1) / np.maximum(np.sum(seg * seg, axis=1), 1e-300),
-                       0.0, 1.0)
-        dist2 = np.sum((rel - frac[:, None] * seg) ** 2, axis=1)
-        j = int(np.argmin(dist2))
-        return self._refine(p, float(s_c[j] + frac[j] * (s_c[j + 1] - s_c[j])), float(lo),
-                            float(hi))
-
-    def _refine(self, p: FloatArray, s: float, lo: float, hi: float) -> tuple[float, float]:
-        """Newton steps on ``t(s) . (p - r(s)) = 0`` from a chord projection, within [lo, hi]."""
-        px, py = float(p[0]), float(p[1])
-        for _ in range(2):
-            x, y, h, kappa = self._at(s)
-            along = math.cos(h) * (px - x) + math.sin(h) * (py - y)
-            slope = 1.0 - kappa * (-math.sin(h) * (px - x) + math.cos(h) * (py - y))
-            s = min(max(s + along / slope, lo), hi) if slope > 0.1 else s
-        x, y, h, _ = self._at(s)
-        return s, -math.sin(h) * (px - x) + math.cos(h) * (py - y)
+        s, cross, _, _ = self.kernel.locate(float(p[0]), float(p[1]), float(lo), float(hi))
+        return s, cross
 
     def _at(self, s: float) -> tuple[float, float, float, float]:
         """Scalar :meth:`sample` and :meth:`curvature`: ``(x, y, heading, kappa)`` at ``s``."""
-        if s < 0.0 or s > self._span:
-            end = 0 if s < 0.0 else self._n
-            h = float(self._heading[end])
-            d = s - end * self._ds
-            x0, y0 = self._xy[end]
-            return float(x0) + d * math.cos(h), float(y0) + d * math.sin(h), h, 0.0
-        i = min(int(s / self._ds), self._n - 1)
-        tau = s / self._ds - i
-        t2, t3 = tau * tau, tau * tau * tau
-        c0, c1 = 2 * t3 - 3 * t2 + 1, 3 * t2 - 2 * t3
-        d0, d1 = (t3 - 2 * t2 + tau) * self._ds, (t3 - t2) * self._ds
-        (x0, y0), (x1, y1) = self._xy[i], self._xy[i + 1]
-        (u0, v0), (u1, v1) = self._tangent[i], self._tangent[i + 1]
-        h0, h1 = self._heading[i], self._heading[i + 1]
-        k0, k1 = self._kappa[i], self._kappa[i + 1]
-        return (float(c0 * x0 + d0 * u0 + c1 * x1 + d1 * u1),
-                float(c0 * y0 + d0 * v0 + c1 * y1 + d1 * v1),
-                float(h0 + tau * (h1 - h0)), float(k0 + tau * (k1 - k0)))
+        return self.kernel.at(s)
 
     def _arclengths(self, s: ArrayLike) -> FloatArray:
         sv = np.atleast_1d(np.asarray(s, dtype=float))
@@ -679,7 +656,9 @@ class PathTracker:
     distance driven per call (``V * ts`` for windows; ``V`` times the elapsed time for errors).
     That tolerates noise and speed mismatch of a few metres per step, yet keeps progress off
     other passes of the path (a figure-eight crossing is one loop, 2 pi r, away). The first
-    search of each covers ``[-min_window, min(first_search, length / 2)]``.
+    search of each covers ``[-min_window, min(first_search, length / 2)]``. A search with the
+    same point and window as the one before (the error's, without measurement noise) reuses
+    its answer.
 
     Parameters
     ----------
@@ -698,18 +677,43 @@ class PathTracker:
         if speed <= 0 or min_window <= 0:
             raise ValueError("PathTracker needs speed > 0 and min_window > 0")
         self._path = path
+        self._kernel = path.kernel
         self._speed = float(speed)
         self._min = float(min_window)
         self._first = max(min(first_search, path.length / 2), self._min)
         self._s_window: float | None = None
         self._s_error: float | None = None
         self._t_error: float | None = None
+        self._offsets: tuple[float, int, FloatArray] | None = None
+        # the last search, (px, py, lo, hi) as bytes, and its answer: without measurement
+        # noise the error's search repeats the window's exactly
+        self._last: tuple[bytes, tuple[float, float, float, float]] | None = None
 
-    def _locate(self, point: FloatArray, hint: float | None, step: float) -> tuple[float, float]:
+    def _locate(self, point: FloatArray, hint: float | None,
+                step: float) -> tuple[float, float, float, float]:
+        """``(s, cross_track, x, y)`` of the path point nearest ``point[:2]`` around ``hint``."""
         if hint is None:
-            return self._path.nearest(point[:2], 0.0, self._min, self._first)
-        back, ahead = max(self._min, 2.0 * step), max(self._min, 5.0 * step)
-        return self._path.nearest(point[:2], hint, back, ahead)
+            lo, hi = 0.0 - self._min, 0.0 + self._first
+        else:
+            lo, hi = hint - max(self._min, 2.0 * step), hint + max(self._min, 5.0 * step)
+        if not hi > lo:
+            raise ValueError(f"empty search window [{lo}, {hi}]")
+        px, py = float(point[0]), float(point[1])
+        key = _SEARCH_KEY.pack(px, py, lo, hi)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        found = self._kernel.locate(px, py, float(lo), float(hi))
+        self._last = (key, found)
+        return found
+
+    def _ahead(self, step: float, horizon: int) -> FloatArray:
+        """Arc-length offsets ``step * i`` (m), i = 1..horizon, twice: shape (2, horizon)."""
+        cached = self._offsets
+        if cached is None or cached[0] != step or cached[1] != horizon:
+            offsets = np.asarray(step * np.arange(1, horizon + 1), dtype=np.float64)
+            cached = (step, horizon, np.ascontiguousarray(np.stack([offsets, offsets])))
+            self._offsets = cached
+        return cached[2]
 
     def window(self, t: float, measured: FloatArray, ts: float, horizon: int) -> Window:
         """Reference window for prediction steps 1..``horizon`` (SPEC.md section 4).
@@ -720,19 +724,26 @@ class PathTracker:
         if ts <= 0 or horizon < 1:
             raise ValueError("window needs ts > 0 and horizon >= 1")
         step = self._speed * ts
-        s_star, _ = self._locate(np.asarray(measured, dtype=float), self._s_window, step)
+        s_star = self._locate(measured, self._s_window, step)[0]
         self._s_window = s_star
-        pts, heads = self._path.sample(s_star + step * np.arange(1, horizon + 1))
-        return Window(points=pts, headings=unwrap_near(heads, float(measured[2])))
+        offsets = self._ahead(step, horizon)
+        anchor = float(measured[2])
+        fast = self._kernel.window(s_star, offsets, anchor)
+        if fast is not None:
+            return Window(points=fast[0], headings=fast[1])
+        pts, heads = self._path.sample(s_star + offsets[0])
+        return Window(points=pts, headings=unwrap_near(heads, anchor))
 
     def error(self, t: float, true_state: FloatArray) -> ErrorSample:
         """Signed cross-track error (m, positive left) of the TRUE position; progress = s (m)."""
         elapsed = 0.0 if self._t_error is None else abs(t - self._t_error)
-        state = np.asarray(true_state, dtype=float)
-        s, cross = self._locate(state, self._s_error, self._speed * elapsed)
+        s, cross, x_ref, y_ref = self._locate(true_state, self._s_error, self._speed * elapsed)
         self._s_error, self._t_error = s, t
-        x_ref, y_ref, _, _ = self._path._at(s)
         return ErrorSample(error=cross, x_ref=x_ref, y_ref=y_ref, progress=s)
+
+
+_SEARCH_KEY = struct.Struct("<4d")
+"""Bit patterns of a search's (px, py, lo, hi): equal keys, equal answers."""
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,10 @@ class Step:
     def __call__(self, t: FloatArray) -> FloatArray:
         return np.where(np.asarray(t) >= self.t_step - 1e-12, self.amplitude, 0.0)
 
+    def at(self, t: float) -> float:
+        """:meth:`__call__` at one time ``t`` (s), in scalars: y_ref (m)."""
+        return float(self.amplitude) if t >= self.t_step - 1e-12 else 0.0
+
 
 @dataclass(frozen=True)
 class Sine:
@@ -33,6 +37,10 @@ class Sine:
     def __call__(self, t: FloatArray) -> FloatArray:
         return self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(t) + self.phase)
 
+    def at(self, t: float) -> float:
+        """:meth:`__call__` at one time ``t`` (s): y_ref (m), the same numpy sine, same bits."""
+        return self.amplitude * float(np.sin(2.0 * math.pi * self.frequency * t + self.phase))
+
 
 class SignalTracker:
     """Previews ``y_ref(t_k + i Ts)``, i = 1..p, or holds ``y_ref(t_k)`` without preview."""
@@ -41,18 +49,29 @@ class SignalTracker:
         self._signal = signal
         self._preview = preview
         self._speed = speed
+        self._grid: tuple[float, int, FloatArray, FloatArray] | None = None
+
+    def _offsets(self, ts: float, horizon: int) -> tuple[FloatArray, FloatArray]:
+        """``i ts`` (s) and ``V ts i`` (m), i = 1..horizon, cached for the run's (ts, p)."""
+        grid = self._grid
+        if grid is None or grid[0] != ts or grid[1] != horizon:
+            steps = np.arange(1, horizon + 1, dtype=float)
+            grid = (ts, horizon, steps * ts, self._speed * ts * steps)
+            self._grid = grid
+        return grid[2], grid[3]
 
     def window(self, t: float, measured: FloatArray, ts: float, horizon: int) -> Window:
-        steps = np.arange(1, horizon + 1, dtype=float)
-        times = t + steps * ts if self._preview else np.full(horizon, t)
-        ys = self._signal(times)
-        xs = measured[0] + self._speed * ts * steps
-        return Window(points=np.column_stack([xs, ys]), headings=np.zeros(horizon))
+        dt, dx = self._offsets(ts, horizon)
+        times = t + dt if self._preview else np.full(horizon, t)
+        points = np.empty((horizon, 2))
+        np.add(measured[0], dx, out=points[:, 0])
+        points[:, 1] = self._signal(times)
+        return Window(points=points, headings=np.zeros(horizon))
 
     def error(self, t: float, true_state: FloatArray) -> ErrorSample:
-        y_ref = float(self._signal(np.array(t)))
-        return ErrorSample(error=float(true_state[1]) - y_ref, x_ref=float(true_state[0]),
-                           y_ref=y_ref, progress=float(true_state[0]))
+        y_ref = self._signal.at(float(t))
+        x, y = float(true_state[0]), float(true_state[1])
+        return ErrorSample(error=y - y_ref, x_ref=x, y_ref=y_ref, progress=x)
 
 
 @dataclass(frozen=True)

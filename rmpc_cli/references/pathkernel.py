@@ -1,0 +1,279 @@
+"""The closed loop's per-step path queries with little overhead, bit-identical.
+
+A :class:`PathKernel` holds precomputed views of a sampled path (Python lists for scalar
+look-ups, the sample positions as contiguous arrays, the Hermite data of each interval in one
+row) and answers the queries a path tracker makes every step: the point at one arc length,
+the nearest point in a search window and a preview window. Each query computes what
+:class:`~rmpc_cli.references.paths.Path` specifies with the same floating-point operations in the
+same order (Python floats and numpy float64 are the same IEEE operations), so the results are
+the same bits; it only skips work whose outcome is known and cuts the per-call overhead.
+
+Geometry (see :class:`~rmpc_cli.references.paths.Path`): samples ``r_i`` at ``s_i = i ds``,
+i = 0..n, unit tangents ``t_i``, headings ``h_i``, curvatures ``k_i``; a cubic Hermite curve
+between samples, straight lines before ``s = 0`` and past ``s = n ds``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rmpc_cli.references.base import FloatArray
+
+_PI = np.array(np.pi)
+_TWO_PI = np.array(2.0 * np.pi)
+_THREE = np.array(3.0)
+_ONE = np.array(1.0)
+
+
+class PathKernel:
+    """Fast exact queries on a sampled path.
+
+    Parameters
+    ----------
+    xy : ndarray, shape (n + 1, 2)
+        Sample positions (m), n >= 1, finite.
+    heading : ndarray, shape (n + 1,)
+        Unwrapped sample headings (rad).
+    tangent : ndarray, shape (n + 1, 2)
+        Unit tangents ``(cos h_i, sin h_i)``.
+    kappa : ndarray, shape (n + 1,)
+        Sample curvatures (1/m).
+    ds : float
+        Sample spacing (m), > 0.
+    """
+
+    def __init__(self, xy: FloatArray, heading: FloatArray, tangent: FloatArray,
+                 kappa: FloatArray, ds: float) -> None:
+        n = int(xy.shape[0]) - 1
+        self.ds = float(ds)
+        self.n = n
+        self.span = float(n * self.ds)
+        self._ds0 = np.array(self.ds)
+        self._h: list[float] = heading.tolist()
+        x, y = xy[:, 0].tolist(), xy[:, 1].tolist()
+        self._x, self._y = x, y
+        # per interval i: (x, y, tangent, heading, curvature) at samples i and i + 1
+        ends = np.column_stack([xy, tangent, heading, kappa])
+        self._rows: list[tuple[float, ...]] = [
+            tuple(r) for r in np.column_stack([ends[:-1], ends[1:]]).tolist()]
+        self._xa = np.ascontiguousarray(xy[:, 0])
+        self._ya = np.ascontiguousarray(xy[:, 1])
+        chord = float(np.max(np.hypot(*np.diff(xy, axis=0).T)))
+        # Candidate bounds of :meth:`locate`: a chord of length <= chord is within d of p
+        # only if one of its ends is within sqrt(d^2 + chord^2 / 4); on an interval the
+        # Hermite curve moves at most ``speed`` m per m of s (|H'| <= 1.5 |r1 - r0| / ds
+        # + |t0| + |t1|), on the straight extensions 1 m per m.
+        self._quarter = (0.25 * chord * chord) * (1.0 + 1e-9)
+        self._speed = max(1.0, 1.5 * chord / self.ds + 2.0) * (1.0 + 1e-9)
+        # Hermite data of the intervals for :meth:`window`, shape (5, 2, n): blocks r_i,
+        # ds t_i, r_{i+1}, ds t_{i+1} and (h_{i+1} - h_i) twice; and h_i, shape (n,)
+        m = self.ds * tangent
+        dh = heading[1:] - heading[:-1]
+        self._table = np.ascontiguousarray(
+            np.stack([xy[:-1].T, m[:-1].T, xy[1:].T, m[1:].T, np.stack([dh, dh])]))
+        self._h0 = np.ascontiguousarray(heading[:-1])
+
+    # ------------------------------------------------------------------------ one point
+
+    def at(self, s: float) -> tuple[float, float, float, float]:
+        """``(x, y, heading, kappa)`` (m, m, rad, 1/m) at arc length ``s`` (m)."""
+        if 0.0 <= s <= self.span:
+            ds = self.ds
+            q = s / ds
+            i = int(q)
+            if i >= self.n:
+                i = self.n - 1
+            tau = q - i
+            x0, y0, u0, v0, h0, k0, x1, y1, u1, v1, h1, k1 = self._rows[i]
+            t2 = tau * tau
+            t3 = t2 * tau
+            c0, c1 = 2 * t3 - 3 * t2 + 1, 3 * t2 - 2 * t3
+            d0, d1 = (t3 - 2 * t2 + tau) * ds, (t3 - t2) * ds
+            return (c0 * x0 + d0 * u0 + c1 * x1 + d1 * u1, c0 * y0 + d0 * v0 + c1 * y1 + d1 * v1,
+                    h0 + tau * (h1 - h0), k0 + tau * (k1 - k0))
+        if not s < 0.0 and not s > self.span:   # NaN, as in Path.sample's index
+            raise ValueError(f"arc length must be finite, got {s}")
+        end = 0 if s < 0.0 else self.n
+        h = self._h[end]
+        d = s - end * self.ds
+        return self._x[end] + d * math.cos(h), self._y[end] + d * math.sin(h), h, 0.0
+
+    # ------------------------------------------------------------------------ nearest point
+
+    def locate(self, px: float, py: float, lo: float,
+               hi: float) -> tuple[float, float, float, float]:
+        """Nearest path point to ``(px, py)`` (m) with arc length in ``[lo, hi]`` (m).
+
+        Computes :meth:`~rmpc_cli.references.paths.Path.nearest`: the window is cut into chords
+        ``r(lo) -> r_a``, the sample chords ``r_i -> r_{i+1}`` in between and
+        ``r_{b-1} -> r(hi)`` (the single chord ``r(lo) -> r(hi)`` if no sample lies strictly
+        inside); the point is projected onto each chord (fraction clipped to [0, 1]), the first
+        chord of least squared distance wins, and two Newton steps on the curve refine its
+        projection.
+
+        Only the chords that can win are projected. A chord of length ``L`` at distance ``d``
+        from p has an end within ``sqrt(d^2 + L^2 / 4)`` of p (the foot of the perpendicular
+        lies within ``L / 2`` of an end), and the winner is no farther than the nearest
+        sample (an end of its chords), at ``sqrt(D)``: so only chords with an end within
+        ``sqrt(D + L_max^2 / 4)`` can win or tie. The two end chords are bounded through their
+        sample end and the curve's speed (``|r(lo) - r_a| <= speed (a ds - lo)``). The bounds
+        carry a relative margin of 1e-9, far above rounding, so the winner is the chord a
+        projection onto all chords picks, with the same fraction.
+
+        Returns
+        -------
+        s : float
+            Arc length (m) of the nearest point, in ``[lo, hi]``.
+        cross_track : float
+            Signed distance (m) from the path, positive to the left of the direction of travel.
+        x, y : float
+            The nearest point ``r(s)`` (m).
+
+        Raises
+        ------
+        ValueError
+            If the point is not finite.
+        """
+        if not (math.isfinite(px) and math.isfinite(py)):
+            raise ValueError(f"nearest needs a finite point, got ({px}, {py})")
+        ds = self.ds
+        a = max(math.floor(lo / ds) + 1, 0)
+        b = min(math.ceil(hi / ds), self.n + 1)
+        if a >= b:   # no sample strictly inside: the single chord r(lo) -> r(hi)
+            e0x, e0y, _, _ = self.at(lo)
+            e1x, e1y, _, _ = self.at(hi)
+            _, frac = _chord(px, py, e0x, e0y, e1x, e1y)
+            return self._refine(px, py, lo + frac * (hi - lo), lo, hi)
+        ex = self._xa[a:b] - px
+        ey = self._ya[a:b] - py
+        ex *= ex
+        ey *= ey
+        ex += ey   # squared distances (m^2) of p to the samples a..b-1
+        nearest2 = float(ex[int(ex.argmin())])
+        margin = 1e-9 * (1.0 + nearest2)
+        # chord j joins samples a+j-1 and a+j, except chord 0 (from r(lo)) and `last` (to r(hi))
+        last = b - a
+        chords: list[int] = []
+        for u in (ex <= nearest2 + self._quarter + margin).nonzero()[0].tolist():
+            if not chords or chords[-1] < u:
+                chords.append(u)
+            chords.append(u + 1)
+        reach = math.sqrt(nearest2 + margin) + 1e-9
+        if chords[0] != 0 and (math.sqrt(float(ex[0])) - (a * ds - lo + 1e-9) * self._speed
+                               <= reach):
+            chords.insert(0, 0)
+        if chords[-1] != last and (math.sqrt(float(ex[-1]))
+                                   - (hi - (b - 1) * ds + 1e-9) * self._speed <= reach):
+            chords.append(last)
+        x, y = self._x, self._y
+        best_j, best, frac = -1, math.inf, 0.0
+        for j in chords:
+            i = a + j - 1
+            if j == 0:
+                e0x, e0y, _, _ = self.at(lo)
+                d, f = _chord(px, py, e0x, e0y, x[a], y[a])
+            elif j == last:
+                e1x, e1y, _, _ = self.at(hi)
+                d, f = _chord(px, py, x[i], y[i], e1x, e1y)
+            else:
+                d, f = _chord(px, py, x[i], y[i], x[i + 1], y[i + 1])
+            if d < best or best_j < 0:
+                best_j, best, frac = j, d, f
+        s0 = lo if best_j == 0 else (a + best_j - 1) * ds
+        s1 = hi if best_j == last else (a + best_j) * ds
+        return self._refine(px, py, s0 + frac * (s1 - s0), lo, hi)
+
+    def _refine(self, px: float, py: float, s: float, lo: float,
+                hi: float) -> tuple[float, float, float, float]:
+        """Newton steps on ``t(s) . (p - r(s)) = 0`` from a chord projection, within [lo, hi].
+
+        Returns ``s``, the cross-track distance and ``r(s)`` (m).
+        """
+        for _ in range(2):
+            x, y, h, kappa = self.at(s)
+            c, sn = math.cos(h), math.sin(h)
+            dx, dy = px - x, py - y
+            along = c * dx + sn * dy
+            slope = 1.0 - kappa * (-sn * dx + c * dy)
+            s = min(max(s + along / slope, lo), hi) if slope > 0.1 else s
+        x, y, h, _ = self.at(s)
+        return s, -math.sin(h) * (px - x) + math.cos(h) * (py - y), x, y
+
+    # ------------------------------------------------------------------------ windows
+
+    def window(self, s_star: float, offsets: FloatArray,
+               anchor: float) -> tuple[FloatArray, FloatArray] | None:
+        """Preview window: positions and unwrapped headings at ``s_star + offsets``.
+
+        Parameters
+        ----------
+        s_star : float
+            Arc length (m) the window starts from.
+        offsets : ndarray, shape (2, k)
+            Non-decreasing arc-length offsets (m), the same in both rows (so every operation
+            below runs on one contiguous (2, k) block, x in row 0 and y in row 1).
+        anchor : float
+            Heading (rad) near which the headings are unwrapped.
+
+        Returns
+        -------
+        (xy, heading) : (ndarray (k, 2), ndarray (k,)) or None
+            ``Path.sample(s)`` and ``unwrap_near(heading, anchor)`` (m, rad) for
+            ``s = s_star + offsets[0]``, or None if some ``s`` lies outside ``[0, n ds)``
+            (where ``Path.sample`` must be used).
+        """
+        k = offsets.shape[1]
+        first, last = s_star + float(offsets[0, 0]), s_star + float(offsets[0, k - 1])
+        if not (first >= 0.0 and last <= self.span and last / self.ds < self.n):
+            return None
+        q = (s_star + offsets) / self._ds0
+        fi = np.floor(q)
+        i = fi[0].astype(np.intp)
+        c = np.empty((5, 2, k))
+        tau = np.subtract(q, fi, out=c[4])   # in [0, 1): Path.sample's clips change nothing
+        t2 = tau * tau
+        t3 = t2 * tau                        # = tau * tau * tau
+        two_t3 = t3 + t3                     # = 2 t3 exactly
+        three_t2 = _THREE * t2
+        np.subtract(two_t3, three_t2, out=c[0])
+        c[0] += _ONE                         # 2 t3 - 3 t2 + 1
+        np.subtract(t3, t2 + t2, out=c[1])
+        c[1] += tau                          # t3 - 2 t2 + tau
+        np.subtract(three_t2, two_t3, out=c[2])   # 3 t2 - 2 t3
+        np.subtract(t3, t2, out=c[3])             # t3 - t2
+        c *= self._table.take(i, axis=2)     # the Hermite terms; c[4, 0] = tau (h_{i+1} - h_i)
+        xy = c[0] + c[1]
+        xy += c[2]
+        xy += c[3]
+        heading: FloatArray = self._h0[i] + c[4, 0]
+        # unwrap_near: anchor + mod(heading - anchor + pi, 2 pi) - pi
+        anchor0 = np.array(anchor)
+        heading -= anchor0
+        heading += _PI
+        np.mod(heading, _TWO_PI, out=heading)
+        heading += anchor0
+        heading -= _PI
+        points: FloatArray = xy.T.copy()
+        return points, heading
+
+
+def _chord(px: float, py: float, ax: float, ay: float, bx: float,
+           by: float) -> tuple[float, float]:
+    """Squared distance (m^2) of ``p`` to the chord ``a -> b`` and its projection fraction.
+
+    The fraction is clipped to [0, 1] exactly as ``np.clip`` does (NaN kept); the squared
+    length is floored at 1e-300 m^2 (a zero-length chord projects to its start).
+    """
+    sx, sy = bx - ax, by - ay
+    rx, ry = px - ax, py - ay
+    s2 = sx * sx + sy * sy
+    f = (rx * sx + ry * sy) / (s2 if s2 >= 1e-300 else 1e-300)
+    if f > 0.0:
+        if f > 1.0:
+            f = 1.0
+    elif f == f:
+        f = 0.0
+    ex, ey = rx - f * sx, ry - f * sy
+    return ex * ex + ey * ey, f
