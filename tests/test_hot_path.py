@@ -146,6 +146,27 @@ def test_nearest_is_the_brute_force_nearest(name: str) -> None:
         assert same(got[1], expected[1]), (point, hint, back, ahead)
 
 
+@pytest.mark.parametrize("name", ["track", "circle", "lane_change", "waypoints", "figure_eight"])
+def test_sample_scan_is_the_full_pass(name: str) -> None:
+    """The short scan for the samples near p gives what a pass over all of them gives."""
+    path, kernel = PATHS[name], PATHS[name].kernel
+    rng = np.random.default_rng(6)
+    scanned = 0
+    for _ in range(3000):
+        point, hint, back, ahead = _random_query(path, rng)
+        lo, hi = hint - back, hint + ahead
+        a = max(math.floor(lo / path.ds) + 1, 0)
+        b = min(math.ceil(hi / path.ds), path.points.shape[0])
+        if a >= b:
+            continue
+        px, py = float(point[0]), float(point[1])
+        near = kernel._near_samples(px, py, a, b)
+        if near is not None:
+            scanned += 1
+            assert near == kernel._all_samples(px, py, a, b)
+    assert scanned > 300
+
+
 def test_nearest_finds_the_far_branch() -> None:
     """A window spanning both legs of a hairpin: a point by the return leg is found there."""
     path = PATHS["hairpin"]

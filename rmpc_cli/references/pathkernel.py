@@ -51,16 +51,18 @@ class PathKernel:
         self.n = n
         self.span = float(n * self.ds)
         self._ds0 = np.array(self.ds)
+        # the samples as Python floats: positions, tangents, headings, curvatures
+        self._x: list[float] = xy[:, 0].tolist()
+        self._y: list[float] = xy[:, 1].tolist()
+        self._u: list[float] = tangent[:, 0].tolist()
+        self._v: list[float] = tangent[:, 1].tolist()
         self._h: list[float] = heading.tolist()
-        x, y = xy[:, 0].tolist(), xy[:, 1].tolist()
-        self._x, self._y = x, y
-        # per interval i: (x, y, tangent, heading, curvature) at samples i and i + 1
-        ends = np.column_stack([xy, tangent, heading, kappa])
-        self._rows: list[tuple[float, ...]] = [
-            tuple(r) for r in np.column_stack([ends[:-1], ends[1:]]).tolist()]
+        self._k: list[float] = kappa.tolist()
         self._xa = np.ascontiguousarray(xy[:, 0])
         self._ya = np.ascontiguousarray(xy[:, 1])
-        chord = float(np.max(np.hypot(*np.diff(xy, axis=0).T)))
+        seg = np.diff(xy, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        chord = float(np.max(length))
         # Candidate bounds of :meth:`locate`: a chord of length <= chord is within d of p
         # only if one of its ends is within sqrt(d^2 + chord^2 / 4); on an interval the
         # Hermite curve moves at most ``speed`` m per m of s (|H'| <= 1.5 |r1 - r0| / ds
@@ -74,6 +76,15 @@ class PathKernel:
         self._table = np.ascontiguousarray(
             np.stack([xy[:-1].T, m[:-1].T, xy[1:].T, m[1:].T, np.stack([dh, dh])]))
         self._h0 = np.ascontiguousarray(heading[:-1])
+        # For the sample scan of :meth:`_near_samples`: unit chord directions and the
+        # cumulative turning between consecutive chords (rad), shape (n,)
+        self._scan = bool(np.min(length) > 1e-9 * self.ds)
+        safe = np.maximum(length, 1e-300)[:, None]
+        self._cu: list[float] = (seg[:, 0:1] / safe)[:, 0].tolist()
+        self._cv: list[float] = (seg[:, 1:2] / safe)[:, 0].tolist()
+        angle = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        self._turn: list[float] = np.concatenate(
+            [[0.0], np.cumsum(np.abs(np.diff(angle)))]).tolist()
 
     # ------------------------------------------------------------------------ one point
 
@@ -86,19 +97,22 @@ class PathKernel:
             if i >= self.n:
                 i = self.n - 1
             tau = q - i
-            x0, y0, u0, v0, h0, k0, x1, y1, u1, v1, h1, k1 = self._rows[i]
+            j = i + 1
             t2 = tau * tau
             t3 = t2 * tau
             c0, c1 = 2 * t3 - 3 * t2 + 1, 3 * t2 - 2 * t3
             d0, d1 = (t3 - 2 * t2 + tau) * ds, (t3 - t2) * ds
-            return (c0 * x0 + d0 * u0 + c1 * x1 + d1 * u1, c0 * y0 + d0 * v0 + c1 * y1 + d1 * v1,
-                    h0 + tau * (h1 - h0), k0 + tau * (k1 - k0))
-        if not s < 0.0 and not s > self.span:   # NaN, as in Path.sample's index
+            x, y, u, v, h, k = self._x, self._y, self._u, self._v, self._h, self._k
+            return (c0 * x[i] + d0 * u[i] + c1 * x[j] + d1 * u[j],
+                    c0 * y[i] + d0 * v[i] + c1 * y[j] + d1 * v[j],
+                    h[i] + tau * (h[j] - h[i]), k[i] + tau * (k[j] - k[i]))
+        if not s < 0.0 and not s > self.span:   # NaN: Path._at raised on it too
             raise ValueError(f"arc length must be finite, got {s}")
         end = 0 if s < 0.0 else self.n
-        h = self._h[end]
+        h_end = self._h[end]
         d = s - end * self.ds
-        return self._x[end] + d * math.cos(h), self._y[end] + d * math.sin(h), h, 0.0
+        return (self._x[end] + d * math.cos(h_end), self._y[end] + d * math.sin(h_end), h_end,
+                0.0)
 
     # ------------------------------------------------------------------------ nearest point
 
@@ -120,7 +134,9 @@ class PathKernel:
         ``sqrt(D + L_max^2 / 4)`` can win or tie. The two end chords are bounded through their
         sample end and the curve's speed (``|r(lo) - r_a| <= speed (a ds - lo)``). The bounds
         carry a relative margin of 1e-9, far above rounding, so the winner is the chord a
-        projection onto all chords picks, with the same fraction.
+        projection onto all chords picks, with the same fraction. The samples near p are found
+        by a short scan along the path (:meth:`_near_samples`) where it turns little, else by
+        one pass over the window's samples.
 
         Returns
         -------
@@ -146,25 +162,22 @@ class PathKernel:
             e1x, e1y, _, _ = self.at(hi)
             _, frac = _chord(px, py, e0x, e0y, e1x, e1y)
             return self._refine(px, py, lo + frac * (hi - lo), lo, hi)
-        ex = self._xa[a:b] - px
-        ey = self._ya[a:b] - py
-        ex *= ex
-        ey *= ey
-        ex += ey   # squared distances (m^2) of p to the samples a..b-1
-        nearest2 = float(ex[int(ex.argmin())])
+        near = self._near_samples(px, py, a, b)
+        close, nearest2, first2, last2 = near if near is not None else self._all_samples(
+            px, py, a, b)
         margin = 1e-9 * (1.0 + nearest2)
         # chord j joins samples a+j-1 and a+j, except chord 0 (from r(lo)) and `last` (to r(hi))
         last = b - a
         chords: list[int] = []
-        for u in (ex <= nearest2 + self._quarter + margin).nonzero()[0].tolist():
+        for u in close:
             if not chords or chords[-1] < u:
                 chords.append(u)
             chords.append(u + 1)
         reach = math.sqrt(nearest2 + margin) + 1e-9
-        if chords[0] != 0 and (math.sqrt(float(ex[0])) - (a * ds - lo + 1e-9) * self._speed
+        if chords[0] != 0 and (math.sqrt(first2) - (a * ds - lo + 1e-9) * self._speed
                                <= reach):
             chords.insert(0, 0)
-        if chords[-1] != last and (math.sqrt(float(ex[-1]))
+        if chords[-1] != last and (math.sqrt(last2)
                                    - (hi - (b - 1) * ds + 1e-9) * self._speed <= reach):
             chords.append(last)
         x, y = self._x, self._y
@@ -184,6 +197,83 @@ class PathKernel:
         s0 = lo if best_j == 0 else (a + best_j - 1) * ds
         s1 = hi if best_j == last else (a + best_j) * ds
         return self._refine(px, py, s0 + frac * (s1 - s0), lo, hi)
+
+    def _all_samples(self, px: float, py: float, a: int,
+                     b: int) -> tuple[list[int], float, float, float]:
+        """What :meth:`_near_samples` returns, from the distances of all samples a..b-1."""
+        ex = self._xa[a:b] - px
+        ey = self._ya[a:b] - py
+        ex *= ex
+        ey *= ey
+        ex += ey   # squared distances (m^2) of p to the samples a..b-1
+        nearest2 = float(ex[int(ex.argmin())])
+        limit = nearest2 + self._quarter + 1e-9 * (1.0 + nearest2)
+        close: list[int] = (ex <= limit).nonzero()[0].tolist()
+        return close, nearest2, float(ex[0]), float(ex[-1])
+
+    def _near_samples(self, px: float, py: float, a: int,
+                      b: int) -> tuple[list[int], float, float, float] | None:
+        """The samples a..b-1 that :meth:`locate` must consider, found by a short scan.
+
+        Where the chords a..b-2 turn by less than 1.2 rad in all, the along-path coordinate
+        ``g(v) = u . (r_v - p)`` (``u`` the direction of chord a) increases with v, and
+        ``|r_v - p|^2 >= g(v)^2``. So scanning out from the sign change of g, and stopping
+        on each side at the first sample with ``g^2`` above the bound, computes the squared
+        distance of every sample within the bound (the same numbers as the array code).
+
+        Returns
+        -------
+        (close, nearest2, first2, last2) or None
+            Offsets (from a, ascending) of the samples within ``nearest2 + L_max^2 / 4``
+            (plus margin), the least squared distance (m^2), and the squared distances of
+            samples a and b-1, as :meth:`_all_samples` computes them; None where the scan does
+            not apply (too few samples, too much turning, a degenerate chord, or the scan
+            would be long).
+        """
+        if not self._scan or b - a < 3 or self._turn[b - 2] - self._turn[a] > 1.2:
+            return None
+        x, y = self._x, self._y
+        ux, uy = self._cu[a], self._cv[a]
+        # the sign change of g: g(c) <= 0 < g(c + 1), or c = a (g(a) > 0), c = b - 1
+        c = a
+        g = ux * (x[a] - px) + uy * (y[a] - py)
+        if g <= 0.0:
+            c = min(a + int(-g / self.ds), b - 1)
+            for _ in range(16):
+                if c > a and ux * (x[c] - px) + uy * (y[c] - py) > 0.0:
+                    c -= 1
+                elif c < b - 1 and ux * (x[c + 1] - px) + uy * (y[c + 1] - py) <= 0.0:
+                    c += 1
+                else:
+                    break
+            else:
+                return None
+        quarter = self._quarter
+        dx, dy = x[c] - px, y[c] - py
+        best = dx * dx + dy * dy
+        limit = best + quarter + 1e-9 * (1.0 + best)
+        seen = [(c, best)]
+        for step, stop in ((-1, a - 1), (1, b)):
+            v = c + step
+            while v != stop:
+                dx, dy = x[v] - px, y[v] - py
+                gv = ux * dx + uy * dy
+                if gv * gv > limit + 1e-9 * (1.0 + limit):
+                    break
+                d = dx * dx + dy * dy
+                seen.append((v, d))
+                if len(seen) > 24:   # p far from the path: one array pass is cheaper
+                    return None
+                if d < best:
+                    best = d
+                    limit = best + quarter + 1e-9 * (1.0 + best)
+                v += step
+        seen.sort()
+        close = [v - a for v, d in seen if d <= limit]
+        dx, dy = x[a] - px, y[a] - py
+        first2 = dx * dx + dy * dy
+        dx, dy = x[b - 1] - px, y[b - 1] - py
+        return close, best, first2, dx * dx + dy * dy
 
     def _refine(self, px: float, py: float, s: float, lo: float,
                 hi: float) -> tuple[float, float, float, float]:
