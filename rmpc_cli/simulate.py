@@ -29,10 +29,18 @@ class SteeringLimits:
     ts: float
 
     def project(self, delta: float, previous: float) -> float:
-        """The applied steering angle (rad) closest to ``delta`` within both limits."""
+        """The applied steering angle (rad) closest to ``delta`` within both limits.
+
+        ``min(max(delta, previous - step), previous + step)``, then the same with
+        ``-max_steer, max_steer``, written out (the builtins' semantics, NaN included).
+        """
         step = self.max_rate * self.ts
-        clipped = min(max(delta, previous - step), previous + step)
-        return min(max(clipped, -self.max_steer), self.max_steer)
+        lo, hi = previous - step, previous + step
+        clipped = lo if lo > delta else delta
+        clipped = hi if hi < clipped else clipped
+        bound = self.max_steer
+        clipped = -bound if -bound > clipped else clipped
+        return bound if bound < clipped else clipped
 
 
 def plant_bicycle(spec: ExperimentSpec) -> Bicycle:

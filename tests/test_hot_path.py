@@ -22,6 +22,7 @@ from rmpc_cli.disturbances import DRAW_BLOCK, MeasurementNoise
 from rmpc_cli.experiment import resolve
 from rmpc_cli.plant import Bicycle, advance, integrate
 from rmpc_cli.references.base import Window, unwrap_near
+from rmpc_cli.references.pathkernel import WindowPlan
 from rmpc_cli.references.paths import (
     Path,
     PathTracker,
@@ -34,7 +35,7 @@ from rmpc_cli.references.paths import (
 )
 from rmpc_cli.references.signals import SignalTracker, Sine, Step
 from rmpc_cli.run import COLUMNS
-from rmpc_cli.simulate import simulate
+from rmpc_cli.simulate import SteeringLimits, simulate
 from rmpc_cli.spec import validate_data
 from tests import oracles
 
@@ -104,6 +105,19 @@ def test_buffered_noise_is_the_per_step_noise(std: float, channels: list[str], o
         assert got.tobytes() == expected.tobytes(), k
     if std > 0:
         assert np.any(expected != state)
+
+
+def test_steering_projection_is_min_max() -> None:
+    """The written-out projection is the min/max one, NaN and signed zeros included."""
+    limits = SteeringLimits(0.61, 0.5, 0.05)
+    rng = np.random.default_rng(7)
+    values = [*rng.uniform(-1.0, 1.0, 2000).tolist(), 0.0, -0.0, 0.61, -0.61, 0.025,
+              math.nan, math.inf, -math.inf]
+    step = 0.5 * 0.05
+    for delta in values:
+        for previous in (*rng.uniform(-0.7, 0.7, 3).tolist(), 0.0, -0.0, 0.6, math.nan):
+            expected = min(max(min(max(delta, previous - step), previous + step), -0.61), 0.61)
+            assert same(limits.project(delta, previous), expected), (delta, previous)
 
 
 # ------------------------------------------------------------------------ path kernel
@@ -218,8 +232,9 @@ def test_kernel_window_is_sample_then_unwrap(name: str) -> None:
         step = float(rng.choice([0.5, 0.37, 2.0])) * min(1.0, path.span / 60.0)
         horizon = int(rng.integers(1, 25))
         anchor = float(rng.uniform(-8.0, 8.0))
-        offsets = step * np.arange(1, horizon + 1)
-        got = path.kernel.window(s_star, np.stack([offsets, offsets]), anchor)
+        plan = WindowPlan(step, horizon)
+        offsets = plan.offsets
+        got = path.kernel.window(s_star, plan, anchor)
         s = s_star + offsets
         if np.all(s >= 0.0) and np.all(s < path.span):
             assert got is not None
@@ -232,6 +247,19 @@ def test_kernel_window_is_sample_then_unwrap(name: str) -> None:
         elif np.any(s < 0.0) or np.any(s > path.span):
             assert got is None
     assert inside > 100
+
+
+def test_window_results_outlive_the_plan_buffers() -> None:
+    """A plan's buffers are reused: windows already returned must not change."""
+    kernel, plan = PATHS["track"].kernel, WindowPlan(0.5, 20)
+    first = kernel.window(50.0, plan, 0.0)
+    assert first is not None
+    kept = (first[0].copy(), first[1].copy())
+    second = kernel.window(300.0, plan, 1.0)
+    assert second is not None
+    assert not np.array_equal(second[0], kept[0])
+    assert np.array_equal(first[0], kept[0])
+    assert np.array_equal(first[1], kept[1])
 
 
 # ------------------------------------------------------------------------ trackers

@@ -293,17 +293,16 @@ class PathKernel:
 
     # ------------------------------------------------------------------------ windows
 
-    def window(self, s_star: float, offsets: FloatArray,
+    def window(self, s_star: float, plan: WindowPlan,
                anchor: float) -> tuple[FloatArray, FloatArray] | None:
-        """Preview window: positions and unwrapped headings at ``s_star + offsets``.
+        """Preview window: positions and unwrapped headings at ``s_star + plan.offsets``.
 
         Parameters
         ----------
         s_star : float
             Arc length (m) the window starts from.
-        offsets : ndarray, shape (2, k)
-            Non-decreasing arc-length offsets (m), the same in both rows (so every operation
-            below runs on one contiguous (2, k) block, x in row 0 and y in row 1).
+        plan : WindowPlan
+            The offsets (m, non-decreasing) and the work buffers.
         anchor : float
             Heading (rad) near which the headings are unwrapped.
 
@@ -311,42 +310,83 @@ class PathKernel:
         -------
         (xy, heading) : (ndarray (k, 2), ndarray (k,)) or None
             ``Path.sample(s)`` and ``unwrap_near(heading, anchor)`` (m, rad) for
-            ``s = s_star + offsets[0]``, or None if some ``s`` lies outside ``[0, n ds)``
-            (where ``Path.sample`` must be used).
+            ``s = s_star + plan.offsets``, new arrays; or None if some ``s`` lies outside
+            ``[0, n ds)`` (where ``Path.sample`` must be used).
+
+        Notes
+        -----
+        Every operation runs on contiguous (2, k) blocks (x in row 0, y in row 1, the
+        polynomials in tau twice), which numpy handles fastest.
         """
-        k = offsets.shape[1]
-        first, last = s_star + float(offsets[0, 0]), s_star + float(offsets[0, k - 1])
-        if not (first >= 0.0 and last <= self.span and last / self.ds < self.n):
+        last = s_star + plan.last
+        if not (s_star + plan.first >= 0.0 and last <= self.span and last / self.ds < self.n):
             return None
-        q = (s_star + offsets) / self._ds0
-        fi = np.floor(q)
-        i = fi[0].astype(np.intp)
-        c = np.empty((5, 2, k))
-        tau = np.subtract(q, fi, out=c[4])   # in [0, 1): Path.sample's clips change nothing
-        t2 = tau * tau
-        t3 = t2 * tau                        # = tau * tau * tau
-        two_t3 = t3 + t3                     # = 2 t3 exactly
-        three_t2 = _THREE * t2
-        np.subtract(two_t3, three_t2, out=c[0])
-        c[0] += _ONE                         # 2 t3 - 3 t2 + 1
-        np.subtract(t3, t2 + t2, out=c[1])
-        c[1] += tau                          # t3 - 2 t2 + tau
-        np.subtract(three_t2, two_t3, out=c[2])   # 3 t2 - 2 t3
-        np.subtract(t3, t2, out=c[3])             # t3 - t2
-        c *= self._table.take(i, axis=2)     # the Hermite terms; c[4, 0] = tau (h_{i+1} - h_i)
-        xy = c[0] + c[1]
-        xy += c[2]
-        xy += c[3]
-        heading: FloatArray = self._h0[i] + c[4, 0]
+        q, fi, t2, t3, two_t3, three_t2, tmp = plan.work
+        c0, c1, c2, c3, tau = plan.coef
+        np.add(s_star, plan.offsets2, out=q)
+        np.divide(q, self._ds0, out=q)
+        np.floor(q, out=fi)
+        i = plan.fi0.astype(np.intp)
+        np.subtract(q, fi, out=tau)        # in [0, 1): Path.sample's clips change nothing
+        np.multiply(tau, tau, out=t2)
+        np.multiply(t2, tau, out=t3)       # = tau * tau * tau
+        np.add(t3, t3, out=two_t3)         # = 2 t3 exactly
+        np.multiply(_THREE, t2, out=three_t2)
+        np.subtract(two_t3, three_t2, out=c0)
+        np.add(c0, _ONE, out=c0)           # 2 t3 - 3 t2 + 1
+        np.add(t2, t2, out=tmp)
+        np.subtract(t3, tmp, out=c1)
+        np.add(c1, tau, out=c1)            # t3 - 2 t2 + tau
+        np.subtract(three_t2, two_t3, out=c2)   # 3 t2 - 2 t3
+        np.subtract(t3, t2, out=c3)             # t3 - t2
+        # the Hermite terms c_j (r_i, ds t_i, r_{i+1}, ds t_{i+1}) and tau (h_{i+1} - h_i)
+        terms = plan.terms
+        np.multiply(plan.factors, self._table.take(i, axis=2), out=terms)
+        xy = terms[0] + terms[1]
+        xy += terms[2]
+        xy += terms[3]
+        heading: FloatArray = self._h0[i] + plan.turn
         # unwrap_near: anchor + mod(heading - anchor + pi, 2 pi) - pi
-        anchor0 = np.array(anchor)
-        heading -= anchor0
+        around = plan.anchor
+        around[()] = anchor
+        heading -= around
         heading += _PI
         np.mod(heading, _TWO_PI, out=heading)
-        heading += anchor0
+        heading += around
         heading -= _PI
         points: FloatArray = xy.T.copy()
         return points, heading
+
+
+class WindowPlan:
+    """Arc-length offsets of a tracker's preview windows and work buffers for them.
+
+    The buffers are overwritten by every :meth:`PathKernel.window` call: a plan belongs to one
+    tracker (one run) and is never shared.
+
+    Parameters
+    ----------
+    step : float
+        Spacing (m) of the window points, > 0.
+    horizon : int
+        Number of points k, >= 1; the offsets are ``step * i``, i = 1..k.
+    """
+
+    def __init__(self, step: float, horizon: int) -> None:
+        self.step = step
+        self.horizon = horizon
+        self.offsets: FloatArray = np.asarray(step * np.arange(1, horizon + 1), dtype=np.float64)
+        self.offsets2 = np.ascontiguousarray(np.stack([self.offsets, self.offsets]))
+        self.first, self.last = float(self.offsets[0]), float(self.offsets[-1])
+        work = np.empty((7, 2, horizon))
+        self.work = tuple(work)   # q, floor(q), t2, t3, 2 t3, 3 t2, 2 t2
+        self.fi0 = self.work[1][0]
+        # the factors of the Hermite table's five blocks, c0..c3 and tau, and the products
+        self.factors = np.empty((5, 2, horizon))
+        self.coef = tuple(self.factors)
+        self.terms = np.empty((5, 2, horizon))
+        self.turn = self.terms[4, 0]   # tau (h_{i+1} - h_i)
+        self.anchor = np.empty(())
 
 
 def _chord(px: float, py: float, ax: float, ay: float, bx: float,

@@ -32,7 +32,7 @@ from scipy import interpolate
 
 from rmpc_cli.errors import ReferenceDataError
 from rmpc_cli.references.base import Drawing, ErrorSample, FloatArray, Window, unwrap_near
-from rmpc_cli.references.pathkernel import PathKernel
+from rmpc_cli.references.pathkernel import PathKernel, WindowPlan
 
 DEFAULT_DS = 0.05
 """Default arc-length spacing (m) of a path's samples."""
@@ -684,7 +684,7 @@ class PathTracker:
         self._s_window: float | None = None
         self._s_error: float | None = None
         self._t_error: float | None = None
-        self._offsets: tuple[float, int, FloatArray] | None = None
+        self._plan: WindowPlan | None = None
         # the last search, (px, py, lo, hi) as bytes, and its answer: without measurement
         # noise the error's search repeats the window's exactly
         self._last: tuple[bytes, tuple[float, float, float, float]] | None = None
@@ -706,14 +706,12 @@ class PathTracker:
         self._last = (key, found)
         return found
 
-    def _ahead(self, step: float, horizon: int) -> FloatArray:
-        """Arc-length offsets ``step * i`` (m), i = 1..horizon, twice: shape (2, horizon)."""
-        cached = self._offsets
-        if cached is None or cached[0] != step or cached[1] != horizon:
-            offsets = np.asarray(step * np.arange(1, horizon + 1), dtype=np.float64)
-            cached = (step, horizon, np.ascontiguousarray(np.stack([offsets, offsets])))
-            self._offsets = cached
-        return cached[2]
+    def _ahead(self, step: float, horizon: int) -> WindowPlan:
+        """The window offsets ``step * i`` (m), i = 1..horizon, and buffers, kept for the run."""
+        plan = self._plan
+        if plan is None or plan.step != step or plan.horizon != horizon:
+            plan = self._plan = WindowPlan(step, horizon)
+        return plan
 
     def window(self, t: float, measured: FloatArray, ts: float, horizon: int) -> Window:
         """Reference window for prediction steps 1..``horizon`` (SPEC.md section 4).
@@ -726,12 +724,12 @@ class PathTracker:
         step = self._speed * ts
         s_star = self._locate(measured, self._s_window, step)[0]
         self._s_window = s_star
-        offsets = self._ahead(step, horizon)
+        plan = self._ahead(step, horizon)
         anchor = float(measured[2])
-        fast = self._kernel.window(s_star, offsets, anchor)
+        fast = self._kernel.window(s_star, plan, anchor)
         if fast is not None:
             return Window(points=fast[0], headings=fast[1])
-        pts, heads = self._path.sample(s_star + offsets[0])
+        pts, heads = self._path.sample(s_star + plan.offsets)
         return Window(points=pts, headings=unwrap_near(heads, anchor))
 
     def error(self, t: float, true_state: FloatArray) -> ErrorSample:
