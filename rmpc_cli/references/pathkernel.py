@@ -69,12 +69,12 @@ class PathKernel:
         # + |t0| + |t1|), on the straight extensions 1 m per m.
         self._quarter = (0.25 * chord * chord) * (1.0 + 1e-9)
         self._speed = max(1.0, 1.5 * chord / self.ds + 2.0) * (1.0 + 1e-9)
-        # Hermite data of the intervals for :meth:`window`, shape (5, 2, n): blocks r_i,
+        # Hermite data of the intervals for :meth:`window`, shape (5, n, 2): blocks r_i,
         # ds t_i, r_{i+1}, ds t_{i+1} and (h_{i+1} - h_i) twice; and h_i, shape (n,)
         m = self.ds * tangent
         dh = heading[1:] - heading[:-1]
         self._table = np.ascontiguousarray(
-            np.stack([xy[:-1].T, m[:-1].T, xy[1:].T, m[1:].T, np.stack([dh, dh])]))
+            np.stack([xy[:-1], m[:-1], xy[1:], m[1:], np.column_stack([dh, dh])]))
         self._h0 = np.ascontiguousarray(heading[:-1])
         # For the sample scan of :meth:`_near_samples`: unit chord directions and the
         # cumulative turning between consecutive chords (rad), shape (n,)
@@ -315,7 +315,7 @@ class PathKernel:
 
         Notes
         -----
-        Every operation runs on contiguous (2, k) blocks (x in row 0, y in row 1, the
+        Every operation runs on contiguous (k, 2) blocks (x in column 0, y in column 1, the
         polynomials in tau twice), which numpy handles fastest.
         """
         last = s_star + plan.last
@@ -341,8 +341,8 @@ class PathKernel:
         np.subtract(t3, t2, out=c3)             # t3 - t2
         # the Hermite terms c_j (r_i, ds t_i, r_{i+1}, ds t_{i+1}) and tau (h_{i+1} - h_i)
         terms = plan.terms
-        np.multiply(plan.factors, self._table.take(i, axis=2), out=terms)
-        xy = terms[0] + terms[1]
+        np.multiply(plan.factors, self._table.take(i, axis=1), out=terms)
+        xy: FloatArray = terms[0] + terms[1]
         xy += terms[2]
         xy += terms[3]
         heading: FloatArray = self._h0[i] + plan.turn
@@ -354,8 +354,7 @@ class PathKernel:
         np.mod(heading, _TWO_PI, out=heading)
         heading += around
         heading -= _PI
-        points: FloatArray = xy.T.copy()
-        return points, heading
+        return xy, heading
 
 
 class WindowPlan:
@@ -376,16 +375,16 @@ class WindowPlan:
         self.step = step
         self.horizon = horizon
         self.offsets: FloatArray = np.asarray(step * np.arange(1, horizon + 1), dtype=np.float64)
-        self.offsets2 = np.ascontiguousarray(np.stack([self.offsets, self.offsets]))
+        self.offsets2 = np.ascontiguousarray(np.column_stack([self.offsets, self.offsets]))
         self.first, self.last = float(self.offsets[0]), float(self.offsets[-1])
-        work = np.empty((7, 2, horizon))
+        work = np.empty((7, horizon, 2))
         self.work = tuple(work)   # q, floor(q), t2, t3, 2 t3, 3 t2, 2 t2
-        self.fi0 = self.work[1][0]
+        self.fi0 = self.work[1][:, 0]
         # the factors of the Hermite table's five blocks, c0..c3 and tau, and the products
-        self.factors = np.empty((5, 2, horizon))
+        self.factors = np.empty((5, horizon, 2))
         self.coef = tuple(self.factors)
-        self.terms = np.empty((5, 2, horizon))
-        self.turn = self.terms[4, 0]   # tau (h_{i+1} - h_i)
+        self.terms = np.empty((5, horizon, 2))
+        self.turn = self.terms[4][:, 0]   # tau (h_{i+1} - h_i)
         self.anchor = np.empty(())
 
 
