@@ -1,9 +1,10 @@
 """The closed loop's per-step path queries with little overhead, bit-identical.
 
 A :class:`PathKernel` holds precomputed views of a sampled path (Python lists for scalar
-look-ups, the sample positions as contiguous arrays, the Hermite data of each interval in one
-row) and answers the queries a path tracker makes every step: the point at one arc length,
-the nearest point in a search window and a preview window. Each query computes what
+look-ups, the sample positions as contiguous arrays, the Hermite data of the intervals as one
+table) and answers the queries a path tracker makes every step: the point at one arc length,
+the nearest point in a search window and a preview window (with a :class:`WindowPlan`, the
+tracker's own work buffers). Each query computes what
 :class:`~rmpc_cli.references.paths.Path` specifies with the same floating-point operations in the
 same order (Python floats and numpy float64 are the same IEEE operations), so the results are
 the same bits; it only skips work whose outcome is known and cuts the per-call overhead.
