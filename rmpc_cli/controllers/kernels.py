@@ -70,12 +70,14 @@ class AlongPlan:
 
     The nominal headings are ``pt_k = psi0 + kr sum_{j<k} sin u_j`` and the linearization
     headings ``hh_i = pt_i + u_i``. With ``phi`` the deviation map (``phi_i = dw_i +
-    sum_{j<i} b_j dw_j`` on the nominal trajectory), the position increments are
-    ``tv (-sin hh_i phi_i + cos hh_i, cos hh_i phi_i + sin hh_i)``, so x and y are stacked into
-    one (2p, m + 1) array: one product with ``blockdiag(L, L)`` sums them and one with
-    ``[diag(-sin th), diag(cos th)]`` projects them on the reference normals. Every angle
-    the step needs is one affine map of ``v = [sin u; u; th; psi0; 1]``, so a single
-    ``cos(W v)`` gives ``(-sin hh, cos hh, cos hh, sin hh, cos u, -sin th, cos th)``.
+    sum_{j<i} b_j dw_j`` on the nominal trajectory), the position increments are the rotation
+    ``tv R(hh_i) (a_i, phi_i)`` of ``a = [1 | 0]`` (the affine part, in the free column) and
+    ``phi``, so the summed x and y (stacked, (2p, m + 1)) are one product of
+    ``[[L diag(cos hh), -L diag(sin hh)], [L diag(sin hh), L diag(cos hh)]]`` with
+    ``[a; phi]``, and one product with ``[diag(-sin th), diag(cos th)]`` projects them on the
+    reference normals. Every angle the step needs is one affine map of
+    ``v = [sin u; u; th; psi0; 1]``, so a single ``cos(W v)`` gives
+    ``(cos hh, -sin hh, sin hh, cos hh, cos u, -sin th, cos th)``.
 
     Parameters
     ----------
@@ -101,17 +103,17 @@ class AlongPlan:
                   phase: float) -> FloatArray:
             return np.hstack([on_sin, on_u, on_th, on_psi0, np.full((p, 1), phase)])
 
-        hh_rows = [block(rise, eye, zero, ones, ph) for ph in (quarter, 0.0, 0.0, -quarter)]
+        hh_rows = [block(rise, eye, zero, ones, ph) for ph in (0.0, quarter, -quarter, 0.0)]
         self._angles = np.vstack([*hh_rows, block(zero, eye, zero, col0, 0.0),
                                   block(zero, zero, eye, col0, quarter),
                                   block(zero, zero, eye, col0, 0.0)])
         self._v = np.zeros(3 * p + 2)
         self._v[-1] = 1.0
         self.p = p
-        self._twice = np.concatenate([np.arange(p), np.arange(p)])
-        self._sum2 = np.zeros((2 * p, 2 * p))
-        self._sum2[:p, :p] = tv * hz.lower
-        self._sum2[p:, p:] = tv * hz.lower
+        tvl = tv * hz.lower
+        self._sums = np.stack([np.hstack([tvl, tvl])] * 2)  # (2, p, 2p), scaled per step
+        self._ext = np.zeros((2 * p, hz.m + 1))  # [a; phi]
+        self._ext[:p, 0] = 1.0
         self._scale = scale
         self._xy_index = np.repeat([0, 1], p)
         self._project = np.zeros((p, 2 * p))
@@ -119,7 +121,7 @@ class AlongPlan:
         self._diagonals = np.concatenate([rows * (2 * p) + rows, rows * (2 * p) + p + rows])
 
     def trig(self, u_nom: FloatArray, th: FloatArray, psi0: float) -> FloatArray:
-        """``(-sin hh, cos hh, cos hh, sin hh, cos u, -sin th, cos th)``, shape (7p,)."""
+        """``(cos hh, -sin hh, sin hh, cos hh, cos u, -sin th, cos th)``, shape (7p,)."""
         p = self.p
         v = self._v
         np.sin(u_nom, out=v[:p])
@@ -129,7 +131,7 @@ class AlongPlan:
         out: FloatArray = np.cos(np.dot(self._angles, v))
         return out
 
-    def lateral(self, trig: FloatArray, phi: FloatArray, window: Window,
+    def lateral(self, trig: FloatArray, qd: FloatArray, inputs: FloatArray, window: Window,
                 measured: FloatArray) -> FloatArray:
         """Scaled lateral error map (p, m + 1).
 
@@ -137,16 +139,17 @@ class AlongPlan:
         ----------
         trig : ndarray, shape (7p,)
             :meth:`trig` of the step.
-        phi : ndarray, shape (p, m + 1)
-            Deviation ``psi_i + u_i - hh_i`` as an affine map of the moves, rad.
+        qd, inputs : ndarray, shape (p, m + 1)
+            The deviation ``phi = qd + inputs`` (``psi_i + u_i - hh_i``) as an affine map of
+            the moves, rad.
         window, measured
             As for :meth:`PositionKernel.trajectory_maps`.
         """
         p = self.p
-        inc = phi[self._twice]
-        inc *= trig[: 2 * p, None]
-        inc[:, 0] += trig[2 * p: 4 * p]
-        xy = np.dot(self._sum2, inc)  # (x; y) in the local frame
+        rotate = self._sums * trig[: 4 * p].reshape(2, 1, 2 * p)
+        ext = self._ext
+        np.add(qd, inputs, out=ext[p:])
+        xy = np.dot(rotate.reshape(2 * p, 2 * p), ext)  # (x; y) in the local frame
         rel = measured[self._xy_index]
         rel -= window.points.T.ravel()
         xy[:, 0] += rel  # relative to the reference points
@@ -220,8 +223,7 @@ class PositionKernel:
         inputs = self._inputs
         inputs[:, 0] = -u_nom
         qd = np.dot(self._strict_kr * trig[4 * p: 5 * p], inputs)  # sum_{j<i} b_j dw_j
-        phi = qd + inputs
-        lat = along.lateral(trig, phi, window, measured)
+        lat = along.lateral(trig, qd, inputs, window, measured)
         if self.head_scale <= 0:
             return lat, None
         qd += (self.kr * trig[4 * p: 5 * p])[:, None] * inputs
