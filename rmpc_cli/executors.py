@@ -56,6 +56,9 @@ class TaskResult:
     metrics: dict[str, Any] | None = None
     error: str = ""
     figures: dict[str, bytes] = field(default_factory=dict)
+    #: the run's files as text (:func:`rmpc_cli.results.render_run_files`), rendered by the
+    #: worker so that the parent only writes them
+    files: dict[str, str] = field(default_factory=dict)
 
 
 def compute(task: Task) -> TaskResult:
@@ -65,6 +68,7 @@ def compute(task: Task) -> TaskResult:
     becomes a result with ``error`` set (the sweep records it and goes on).
     """
     from rmpc_cli.experiment import execute, resolve
+    from rmpc_cli.results import render_run_files
     from rmpc_cli.spec import validate_data
 
     try:
@@ -83,7 +87,8 @@ def compute(task: Task) -> TaskResult:
                 buf = io.BytesIO()
                 fig.savefig(buf, format="png", dpi=120)
                 figures[stem] = buf.getvalue()
-        return TaskResult(task.index, run=run, metrics=metrics, figures=figures)
+        files = render_run_files(run, metrics)
+        return TaskResult(task.index, run=run, metrics=metrics, figures=figures, files=files)
     except Exception as exc:  # failure isolation: any error of one run is recorded
         text = str(exc).splitlines()[0] if str(exc) else ""
         return TaskResult(task.index, error=f"{type(exc).__name__}: {text}".rstrip(": "))

@@ -90,11 +90,14 @@ def write_outcome(
     swept: dict[str, Any] | None = None,
     plots: bool = True,
     pdf: bool = False,
+    rendered: dict[str, str] | None = None,
 ) -> Path:
-    """Write the run folder ``out_root/<name>/<run id>/`` atomically and return it."""
+    """Write the run folder ``out_root/<name>/<run id>/`` atomically and return it
+    (``rendered``: the run's files already rendered, see
+    :func:`rmpc_cli.results.render_run_files`)."""
     final = out_root / resolved.spec.name / run_id(run.spec, swept)
     with staged_folder(final) as stage:
-        write_run_files(stage, run, metrics)
+        write_run_files(stage, run, metrics, rendered)
         if isinstance(resolved.spec.reference, WaypointsRef):
             source = resolved.base_dir / resolved.spec.reference.file
             shutil.copyfile(source, stage / WAYPOINTS_COPY)

@@ -64,12 +64,14 @@ def atomic_write_text(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def _cell(name: str, value: Any) -> str:
+def _cells(name: str, values: Any) -> list[str]:
+    """One column as text: ints, strings, and floats as ``repr`` (shortest round trip)."""
+    items = values.tolist() if isinstance(values, np.ndarray) else list(values)
     if name in STR_COLUMNS:
-        return str(value)
+        return list(map(str, items))
     if name in INT_COLUMNS:
-        return str(int(value))
-    return repr(float(value))
+        return list(map(str, map(int, items)))
+    return list(map(repr, map(float, items)))
 
 
 def trajectory_csv(run: Run) -> str:
@@ -77,9 +79,9 @@ def trajectory_csv(run: Run) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(COLUMNS)
-    columns = [run.data[name] for name in COLUMNS]
-    for k in range(run.steps):
-        writer.writerow([_cell(name, col[k]) for name, col in zip(COLUMNS, columns, strict=True)])
+    steps = run.steps
+    writer.writerows(zip(*(_cells(name, run.data[name])[:steps] for name in COLUMNS),
+                         strict=True))
     return buf.getvalue()
 
 
@@ -115,11 +117,22 @@ def staged_folder(final: Path) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def write_run_files(folder: Path, run: Run, metrics: dict[str, Any]) -> None:
-    """Write spec.yaml, trajectory.csv and metrics.json into ``folder`` (atomically each)."""
-    atomic_write_text(folder / SPEC_FILE, dump_yaml(run.spec))
-    atomic_write_text(folder / TRAJECTORY_FILE, trajectory_csv(run))
-    atomic_write_text(folder / METRICS_FILE, metrics_json(metrics))
+def render_run_files(run: Run, metrics: dict[str, Any]) -> dict[str, str]:
+    """The text of spec.yaml, trajectory.csv and metrics.json, by file name.
+
+    Pure: sweep workers render it, so that the writing parent only writes.
+    """
+    return {SPEC_FILE: dump_yaml(run.spec), TRAJECTORY_FILE: trajectory_csv(run),
+            METRICS_FILE: metrics_json(metrics)}
+
+
+def write_run_files(folder: Path, run: Run, metrics: dict[str, Any],
+                    rendered: dict[str, str] | None = None) -> None:
+    """Write spec.yaml, trajectory.csv and metrics.json into ``folder`` (atomically each),
+    from ``rendered`` (:func:`render_run_files` of the same run) when given."""
+    texts = rendered if rendered is not None else render_run_files(run, metrics)
+    for name in (SPEC_FILE, TRAJECTORY_FILE, METRICS_FILE):
+        atomic_write_text(folder / name, texts[name])
 
 
 def is_complete(folder: Path) -> bool:

@@ -311,10 +311,11 @@ def _write_figures(folder: Path, figures: dict[str, bytes]) -> None:
 
 
 def _write(point: Point, run: Run, metrics: dict[str, Any], figures: dict[str, bytes],
-           out_root: Path) -> None:
+           files: dict[str, str], out_root: Path) -> None:
     try:
         folder = write_outcome(point.resolved, run, metrics, out_root,
-                               swept=point.swept or None, plots=False)
+                               swept=point.swept or None, plots=False,
+                               rendered=files or None)
         if figures:
             _write_figures(folder, figures)
     except OSError as exc:
@@ -355,7 +356,7 @@ def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
             rows[key] = _row(point, "error", result.error or "no result", None)
             failed += 1
         else:
-            _write(point, result.run, result.metrics, result.figures, out_root)
+            _write(point, result.run, result.metrics, result.figures, result.files, out_root)
             pl.runs[point.index] = result.run
             rows[key] = _row(point, str(result.metrics.get("status", "ok")), "",
                              result.metrics)

@@ -222,11 +222,13 @@ class PositionKernel:
         trig = along.trig(u_nom, window.headings, psi0)
         inputs = self._inputs
         inputs[:, 0] = -u_nom
-        qd = np.dot(self._strict_kr * trig[4 * p: 5 * p], inputs)  # sum_{j<i} b_j dw_j
+        scaled = trig[4 * p: 5 * p, None] * inputs  # b_j dw_j / kr
+        qd = np.dot(self._strict_kr, scaled)  # sum_{j<i} b_j dw_j
         lat = along.lateral(trig, qd, inputs, window, measured)
         if self.head_scale <= 0:
             return lat, None
-        qd += (self.kr * trig[4 * p: 5 * p])[:, None] * inputs
+        scaled *= self.kr
+        qd += scaled
         nominal = psi0 + np.dot(self.hz.cum[1:], np.sin(u_nom)) * self.kr  # pt_1..pt_p
         return lat, self._heading(qd, nominal, window.headings, psi0)
 
