@@ -48,15 +48,22 @@ def test_affine_model_exact_at_point_and_quadratic_away(psi: float, beta: float,
     s0 = np.array([3.0, -2.0, psi])
     a, b, c = BIKE.affine(s0, beta, 0.1)
     np.testing.assert_allclose(a @ s0 + b * beta + c, BIKE.euler(s0, beta, 0.1), atol=1e-12)
-    d = np.array([0.0, 0.0, dpsi])
-    errors = []
-    for scale in (1.0, 0.5):
-        s = s0 + scale * d
-        u = beta + scale * dbeta
-        errors.append(np.linalg.norm(a @ s + b * u + c - BIKE.euler(s, u, 0.1)))
-    # halving the distance divides the one-step error by ~4 (second order)
-    if errors[0] > 1e-9:
-        assert errors[1] <= errors[0] / 4 * 1.05 + 1e-12
+    # Taylor remainder bound: x and y depend on psi + beta through V cos, V sin (second
+    # derivative at most V), psi through V / l_r sin(beta): each component's error is at
+    # most ts/2 * (its second derivative bound) * (its step)^2, with equality to leading
+    # order, so the model is second-order accurate and no worse.
+    ts, v = 0.1, BIKE.speed
+    s = s0 + np.array([0.0, 0.0, dpsi])
+    u = beta + dbeta
+    err = np.abs(a @ s + b * u + c - BIKE.euler(s, u, ts))
+    bound = 0.5 * ts * np.array([v * (dpsi + dbeta) ** 2, v * (dpsi + dbeta) ** 2,
+                                 v / BIKE.lr * dbeta**2])
+    assert np.all(err <= bound * (1 + 1e-9) + 1e-15)
+    # and the remainder is really quadratic: at a tenth of the step, a hundredth or less
+    s_small = s0 + np.array([0.0, 0.0, dpsi / 10])
+    u_small = beta + dbeta / 10
+    err_small = np.abs(a @ s_small + b * u_small + c - BIKE.euler(s_small, u_small, ts))
+    assert np.all(err_small <= bound / 100 * (1 + 1e-9) + 1e-15)
 
 
 @given(delta=st.floats(-1.4, 1.4))
