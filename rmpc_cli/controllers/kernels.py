@@ -288,7 +288,6 @@ class VelocityKernel:
         self.kr = tv / bike.lr
         self.head_scale = qp.head_scale
         self._tv_scale = tv * qp.lat_scale
-        self._count_scale = hz.count * qp.lat_scale
         self._lat_scale = qp.lat_scale
         self._count = hz.count
         moves = hz.augmented(hz.moves)  # w = [-u_prev e0 | moves]; free column set per step
