@@ -25,7 +25,6 @@ class MeasurementNoise:
     def __init__(self, std: float, channels: list[str], offset: float, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
         self._scale = std * np.array([1.0 if ch in channels else 0.0 for ch in CHANNELS])
-        self._bias = np.array([0.0, offset, 0.0])
         self._bx, self._by, self._bpsi = 0.0, float(offset), 0.0
         self._block: list[list[float]] = []
         self._next = 0
@@ -41,12 +40,11 @@ class MeasurementNoise:
         return row
 
     def measure(self, state: FloatArray) -> FloatArray:
-        """The measured state (3,) for a true state (3,)."""
-        true = np.asarray(state, dtype=float)
-        measured: FloatArray = true + np.array(self._noise()) + self._bias
-        return measured
+        """The measured state (3,) for a true state (3,): :meth:`measure_xyz` as an array."""
+        x, y, psi = (float(v) for v in state)
+        return np.array(self.measure_xyz(x, y, psi))
 
     def measure_xyz(self, x: float, y: float, psi: float) -> tuple[float, float, float]:
-        """:meth:`measure` in scalars: the measured ``(x, y, psi)`` (m, m, rad), same numbers."""
+        """The measured ``(x, y, psi)`` (m, m, rad) for a true state."""
         nx, ny, npsi = self._noise()
         return x + nx + self._bx, y + ny + self._by, psi + npsi + self._bpsi

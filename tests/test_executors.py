@@ -108,7 +108,7 @@ def test_cvxpy_solvers_still_work_and_import_cvxpy_on_demand() -> None:
         import json, sys
         from rmpc_cli.controllers import qp
         before = "cvxpy" in sys.modules
-        status = qp.CVXPY_STATUS
+        status = qp.cvxpy_status()
         print(json.dumps({"before": before, "after": "cvxpy" in sys.modules,
                           "status": status, "solvers": qp.installed_solvers()}))
     """)

@@ -122,13 +122,6 @@ def cvxpy_status() -> dict[str, str]:
     }
 
 
-def __getattr__(name: str) -> Any:
-    """``CVXPY_STATUS``, built (importing CVXPY) when first asked for."""
-    if name == "CVXPY_STATUS":
-        return cvxpy_status()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 class CvxpyQP:
     """The horizon QP declared once in CVXPY with Parameters (DPP).
 
