@@ -14,6 +14,16 @@ from rmpc_cli.experiment import Outcome, run_experiment
 from rmpc_cli.spec import ExperimentSpec, validate_data
 from rmpc_cli.sweep import TIMING_COLUMNS
 
+#: the controller blocks of every fast-path variant (the Table 2 columns, with both
+#: linearizations of ``position``), keyed by a test-id-friendly name
+CONTROLLER_VARIANTS: dict[str, dict[str, Any]] = {
+    "baseline": {"model": "baseline"},
+    "weight_tuning": {"model": "weight_tuning", "alpha": 2.8},
+    "position_current": {"model": "position", "linearize": "current"},
+    "position_trajectory": {"model": "position", "linearize": "trajectory"},
+    "velocity": {"model": "velocity"},
+}
+
 
 def make_spec(**blocks: Any) -> ExperimentSpec:
     """A validated spec from keyword blocks (``controller={...}``, ``reference={...}``)."""

@@ -24,17 +24,11 @@ from rmpc_cli.experiment import resolve
 from rmpc_cli.plant import FloatArray
 from rmpc_cli.references.base import Window
 from rmpc_cli.simulate import simulate
+from tests.helpers import CONTROLLER_VARIANTS as CONTROLLERS
 from tests.helpers import make_spec
 
 REVISED = {"ts": 0.05, "horizon": 20, "control_horizon": 5}
 TABLE1 = {"ts": 0.2, "horizon": 10, "control_horizon": 5}
-CONTROLLERS: dict[str, dict[str, Any]] = {
-    "baseline": {"model": "baseline"},
-    "weight_tuning": {"model": "weight_tuning", "alpha": 2.8},
-    "position_current": {"model": "position", "linearize": "current"},
-    "position_trajectory": {"model": "position", "linearize": "trajectory"},
-    "velocity": {"model": "velocity"},
-}
 REFERENCES: dict[str, dict[str, Any]] = {
     "sine": {"shape": "sine"},
     "track": {"shape": "track"},

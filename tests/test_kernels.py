@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import zlib
-from typing import Any
 
 import numpy as np
 import pytest
@@ -20,15 +19,9 @@ from rmpc_cli.controllers import build_controller
 from rmpc_cli.controllers.base import HorizonController
 from rmpc_cli.controllers.condensed import CondensedQP
 from rmpc_cli.references.base import Window
+from tests.helpers import CONTROLLER_VARIANTS as CONTROLLERS
 from tests.helpers import make_spec
 
-CONTROLLERS: dict[str, dict[str, Any]] = {
-    "baseline": {"model": "baseline"},
-    "weight_tuning": {"model": "weight_tuning", "alpha": 2.8},
-    "position_current": {"model": "position", "linearize": "current"},
-    "position_trajectory": {"model": "position", "linearize": "trajectory"},
-    "velocity": {"model": "velocity"},
-}
 HORIZONS = [(20, 5), (7, 7), (1, 1), (12, 1), (40, 9)]
 
 
