@@ -269,7 +269,8 @@ def _interrupted() -> typer.Exit:
 
 
 WorkersOpt = Annotated[int | None, typer.Option(
-    "--workers", help="Local worker processes (default: the number of cores; 1 = in-process).")]
+    "--workers", help="Local worker processes, 1..4 x the cores (default: the number of "
+                      "cores; 1 = in-process).")]
 
 
 @app.command()
@@ -295,15 +296,16 @@ def sweep(
 ) -> None:
     """Sweep parameters over a grid: run folders, summary.csv and figures."""
     from rmpc_cli import sweep as sw
-    from rmpc_cli.executors import Executor, default_workers
+    from rmpc_cli.executors import Executor, check_workers, default_workers
 
     try:
         with guarded(debug):
+            n_workers = check_workers(default_workers() if workers is None else workers)
             data, base_dir, source = sw.load_base(spec)
             block = data.get("sweep") if isinstance(data.get("sweep"), dict) else {}
             grid = sw.plan(data, base_dir, sw.build_params(params, values, block or {}, source),
                            out_dir, source)
-            executor = Executor(workers or default_workers(), scheduler,
+            executor = Executor(n_workers, scheduler,
                                 preload=() if no_plots else ("rmpc_cli.plots",))
             # The executor first: it forks its workers before the progress bar's thread runs.
             with executor, SweepProgress(f"sweep {grid.name}") as progress:
@@ -389,12 +391,13 @@ def reproduce(
     debug: DebugOpt = False,
 ) -> None:
     """Run every experiments/paper/*.yaml, then write results/report/."""
-    from rmpc_cli.executors import Executor, default_workers
+    from rmpc_cli.executors import Executor, check_workers, default_workers
     from rmpc_cli.reproduce import reproduce as run_all
 
     try:
         with guarded(debug):
-            executor = Executor(workers or default_workers(), preload=("rmpc_cli.plots",))
+            n_workers = check_workers(default_workers() if workers is None else workers)
+            executor = Executor(n_workers, preload=("rmpc_cli.plots",))
             # The executor first: it forks its workers before the progress bar's thread runs.
             with executor, SweepProgress("reproduce") as progress:
                 plans, report = run_all(Path.cwd(), out_dir, executor, quick=quick,

@@ -10,6 +10,10 @@ Local workers start by plain ``fork`` when that is safe (Linux, and this process
 other Python thread): they then inherit every module the parent has imported and start in
 milliseconds. :class:`Executor` forks them when it is entered, before the caller starts a
 progress-bar thread. Otherwise they start from a ``forkserver`` (or by ``spawn``).
+
+Workers die with their parent, even when it is killed with SIGKILL (``prctl`` death signal
+on Linux, a watchdog thread elsewhere; see ``docs/processes.md``), and ``--workers`` is
+bounded by :data:`MAX_WORKERS_PER_CORE` times the cores.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -94,9 +99,69 @@ def compute(task: Task) -> TaskResult:
         return TaskResult(task.index, error=f"{type(exc).__name__}: {text}".rstrip(": "))
 
 
-def _ignore_sigint() -> None:
-    """Worker initializer: Ctrl-C is the parent's to handle (no worker tracebacks)."""
+#: ``--workers`` may be at most this many times the machine's cores (:func:`max_workers`):
+#: more processes than that only contend for the cores and memory
+MAX_WORKERS_PER_CORE = 4
+#: how often (s) a worker without ``prctl`` checks that its parent is still alive
+WATCHDOG_PERIOD_S = 0.5
+#: ``prctl`` option: the signal the kernel sends a process when its parent dies (Linux)
+_PR_SET_PDEATHSIG = 1
+
+
+def max_workers() -> int:
+    """Largest accepted ``--workers``: :data:`MAX_WORKERS_PER_CORE` times the cores."""
+    return MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+def check_workers(workers: int) -> int:
+    """``workers`` if it lies within 1..:func:`max_workers`, else a :class:`UserError`."""
+    top = max_workers()
+    if not 1 <= workers <= top:
+        raise UserError(f"--workers: must be between 1 and {top} ({MAX_WORKERS_PER_CORE} x "
+                        f"{os.cpu_count() or 1} cores), got {workers}")
+    return workers
+
+
+def _die_with_parent() -> bool:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux ``prctl``).
+
+    Returns whether that worked (False where ``prctl`` does not exist).
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return bool(libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit this process as soon as its parent is no longer ``parent`` (it died)."""
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(WATCHDOG_PERIOD_S)
+
+
+def _worker_init(parent: int | None) -> None:
+    """Worker initializer: die with the parent, leave Ctrl-C to it (no worker tracebacks).
+
+    ``parent`` is the pid of the process expected to be this worker's parent (None: whatever
+    the parent is now, e.g. a fork server). Where ``prctl`` is unavailable a daemon thread
+    polls :func:`os.getppid`. The parent is checked again after arming the death signal:
+    a parent that died just before would otherwise never send it.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    expected = os.getppid() if parent is None else parent
+    if not _die_with_parent():
+        threading.Thread(target=_watch_parent, args=(expected,), daemon=True,
+                         name="rmpc-parent-watchdog").start()
+    if os.getppid() != expected:   # the parent died before the death signal was armed
+        os._exit(1)
 
 
 #: modules the fork server imports once, so that workers forked from it start warm
@@ -155,9 +220,7 @@ class Executor:
 
     def __init__(self, workers: int = 1, scheduler: str | None = None,
                  preload: Sequence[str] = ()) -> None:
-        if workers < 1:
-            raise UserError(f"--workers: must be at least 1 (got {workers})")
-        self.workers = workers
+        self.workers = check_workers(workers)
         self.scheduler = scheduler
         self.preload = tuple(preload)
         self._pool: ProcessPoolExecutor | None = None
@@ -226,8 +289,11 @@ class Executor:
         if method == "fork":
             for module in (*PRELOAD, *self.preload):
                 importlib.import_module(module)  # the workers inherit them
+        # fork and spawn workers are children of this process; forkserver ones are children
+        # of the server (which exits when this process dies)
+        parent = None if method == "forkserver" else os.getpid()
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                   initializer=_ignore_sigint)
+                                   initializer=_worker_init, initargs=(parent,))
         self._pool, self.start_method = pool, method
         if method == "fork":
             # The first submit forks every worker (ProcessPoolExecutor does so for fork

@@ -11,7 +11,7 @@ from rmpc_cli.errors import UserError
 from rmpc_cli.metrics import compute_metrics
 from rmpc_cli.references import build_reference
 from rmpc_cli.references.base import Reference
-from rmpc_cli.results import run_id, staged_folder, write_run_files
+from rmpc_cli.results import clean_stale, run_id, staged_folder, write_run_files
 from rmpc_cli.run import Run
 from rmpc_cli.simulate import ProgressCallback, simulate
 from rmpc_cli.spec import (
@@ -123,6 +123,7 @@ def run_experiment(
     folder = None
     if out_root is not None:
         try:
+            clean_stale(out_root / resolved.spec.name)   # leftovers of killed writers
             folder = write_outcome(resolved, run, metrics, out_root, plots=plots, pdf=pdf)
         except OSError as exc:
             raise UserError(f"{out_root}: cannot write results: {exc}") from None

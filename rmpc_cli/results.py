@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
@@ -115,6 +116,47 @@ def staged_folder(final: Path) -> Iterator[Path]:
     stage.replace(final)
     if old.exists():
         shutil.rmtree(old, ignore_errors=True)
+
+
+STALE_ENTRY = re.compile(r"^\..+\.(partial|old|tmp)(\d+)$")
+"""Names of a writer's temporary entries: ``.x.partialPID``, ``.x.oldPID``, ``.x.tmpPID``."""
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (one we may not signal counts as alive)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
+
+
+def clean_stale(folder: Path) -> list[Path]:
+    """Remove the temporary entries of writers that died (``kill -9``) from ``folder``.
+
+    Only entries named by :data:`STALE_ENTRY` whose pid is not a live process are removed:
+    never those of a writer still running (another ``rmpc run`` or ``rmpc sweep``).
+
+    Returns
+    -------
+    list of Path
+        The entries removed.
+    """
+    removed: list[Path] = []
+    if not folder.is_dir():
+        return removed
+    for entry in folder.iterdir():
+        match = STALE_ENTRY.match(entry.name)
+        if match is None or pid_alive(int(match.group(2))):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed
 
 
 def render_run_files(run: Run, metrics: dict[str, Any]) -> dict[str, str]:

@@ -36,6 +36,7 @@ from rmpc_cli.results import (
     METRICS_FILE,
     SPEC_FILE,
     atomic_write_text,
+    clean_stale,
     is_complete,
     run_id,
 )
@@ -251,34 +252,6 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
 
 
 # --------------------------------------------------------------------------- execution
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def clean_stale(folder: Path) -> list[Path]:
-    """Remove leftovers of killed writers (``.x.partialPID``, ``.x.oldPID``, ``.x.tmpPID``)."""
-    removed: list[Path] = []
-    if not folder.is_dir():
-        return removed
-    pattern = re.compile(r"^\..+\.(partial|old|tmp)(\d+)$")
-    for entry in folder.iterdir():
-        match = pattern.match(entry.name)
-        if match is None or _pid_alive(int(match.group(2))):
-            continue
-        if entry.is_dir():
-            shutil.rmtree(entry, ignore_errors=True)
-        else:
-            entry.unlink(missing_ok=True)
-        removed.append(entry)
-    return removed
-
 
 def is_done(point: Point) -> bool:
     """Whether a point's folder is complete and holds exactly this point's resolved spec."""

@@ -58,11 +58,12 @@ def invoke_run(spec: Path, *args: str, root: Path = Path("results")) -> Path:
     """``rmpc run SPEC --out ROOT ARGS``; returns the run folder it (re)wrote."""
     res = runner.invoke(app, ["run", str(spec), "--out", str(root), *args])
     assert res.exit_code == 0, res.output
-    folders = run_folders(root)
-    assert folders
-    newest = max(folders, key=lambda p: (p / "metrics.json").stat().st_mtime_ns)
-    assert f"wrote {root / newest.parent.name / newest.name}\n" in res.stdout
-    return newest.resolve()
+    # the folder it printed (not the newest by mtime: two runs can share a clock tick)
+    match = re.search(r"^wrote (.+)$", res.stdout, re.MULTILINE)
+    assert match, res.stdout
+    folder = Path(match.group(1))
+    assert folder in [root / p.parent.name / p.name for p in run_folders(root)]
+    return folder.resolve()
 
 
 def test_run_writes_the_run_folder(spec_file: Path, tmp_path: Path) -> None:
@@ -259,3 +260,26 @@ def test_version() -> None:
     res = runner.invoke(app, ["--version"])
     assert res.exit_code == 0
     assert re.fullmatch(r"rmpc \d+\.\d+\.\d+\S*", res.stdout.strip())
+
+
+#: above Linux's largest possible pid (PID_MAX_LIMIT = 2**22): never a live process
+DEAD_PID = 2**22 + 1
+
+
+def test_run_removes_stale_entries_of_dead_writers_only(spec_file: Path, tmp_path: Path) -> None:
+    base = tmp_path / "results" / "cli_step"
+    base.mkdir(parents=True)
+    dead_dir = base / f".weight_tuning_0123456789.partial{DEAD_PID}"
+    dead_dir.mkdir()
+    (dead_dir / "trajectory.csv").write_text("t\n")
+    dead_file = base / f".summary.csv.tmp{DEAD_PID}"
+    dead_file.write_text("x")
+    import os
+
+    live = base / f".weight_tuning_9876543210.partial{os.getpid()}"   # a live writer's
+    live.mkdir()
+    folder = invoke_run(spec_file, "--no-plots", root=tmp_path / "results")
+    assert not dead_dir.exists()
+    assert not dead_file.exists()
+    assert live.is_dir(), "a live process's staging folder was removed"
+    assert sorted(p.name for p in base.iterdir()) == sorted([folder.name, live.name])

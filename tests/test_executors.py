@@ -20,7 +20,17 @@ from typing import Any
 
 import pytest
 
-from rmpc_cli.executors import Executor, Task, fork_is_safe, pool_context
+from rmpc_cli.errors import UserError
+from rmpc_cli.executors import (
+    MAX_WORKERS_PER_CORE,
+    Executor,
+    Task,
+    check_workers,
+    fork_is_safe,
+    max_workers,
+    pool_context,
+)
+from tests import gated
 from tests.helpers import fingerprint
 
 LINUX = sys.platform.startswith("linux")
@@ -268,34 +278,133 @@ def _alive(pid: int) -> bool:
     return fields is not None and fields[0] != "Z"
 
 
-@pytest.mark.skipif(not LINUX, reason="reads /proc")
-def test_ctrl_c_stops_a_two_worker_sweep_and_its_workers(tmp_path: Path) -> None:
+def _wait_for(condition: Any, what: str, timeout: float = 120.0) -> None:
+    """Poll ``condition()`` (observable state) until true; fail after a generous timeout."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+def _gated_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, Path]:
+    """A two-worker ``rmpc sweep`` whose every run blocks at a gate (:mod:`tests.gated`).
+
+    Returns the process, the gate folder and the results root once both workers are inside
+    a run: the sweep is then certainly mid-way, however fast the machine is.
+    """
     spec = tmp_path / "slow.yaml"
     spec.write_text(SLOW, encoding="utf-8")
-    out = tmp_path / "results"
-    cmd = [sys.executable, "-m", "rmpc_cli", "sweep", "alpha", "--spec", str(spec),
-           "--values", "0.5,1,1.5,2,2.5,3,3.5,4", "--workers", "2", "--no-plots",
-           "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, gate = tmp_path / "results", tmp_path / "gate"
+    gate.mkdir()
+    cmd = [sys.executable, "-m", "tests.gated", str(gate), "0", "sweep", "alpha",
+           "--spec", str(spec), "--values", "0.5,1,1.5,2,2.5,3,3.5,4", "--workers", "2",
+           "--no-plots", "--out", str(out)]
+    # output to files, not pipes: workers that outlive the sweep would hold a pipe open
+    with (tmp_path / "stdout").open("w") as so, (tmp_path / "stderr").open("w") as se:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=so, stderr=se, text=True)
     try:
-        workers: set[int] = set()
-        deadline = time.monotonic() + 60
-        while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
-            workers = _children(proc.pid)
-            time.sleep(0.05)
-        assert len(workers) >= 2, "the workers did not start"
-        time.sleep(0.3)  # let them compute
+        _wait_for(lambda: proc.poll() is not None
+                  or len({f.name.split("-")[1] for f in gated.started(gate)}) >= 2,
+                  "both workers to start a run")
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        raise
+    assert proc.poll() is None, (tmp_path / "stderr").read_text()
+    return proc, gate, out
+
+
+@pytest.mark.skipif(not LINUX, reason="reads /proc")
+def test_ctrl_c_stops_a_two_worker_sweep_and_its_workers(tmp_path: Path) -> None:
+    proc, _, out = _gated_sweep(tmp_path)
+    try:
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, "the workers are not children of the sweep"
         os.kill(proc.pid, signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    stderr = (tmp_path / "stderr").read_text()
     assert proc.returncode == 130, stderr
     assert "interrupted" in stderr
     assert "Traceback" not in stderr
-    deadline = time.monotonic() + 30
-    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not any(_alive(w) for w in workers), "a worker outlived the sweep"
+    _wait_for(lambda: not any(_alive(w) for w in workers), "the workers to stop", 60)
     assert not (out / "tslow" / "summary.csv").exists()
+
+
+@pytest.mark.skipif(not LINUX, reason="reads /proc")
+def test_workers_die_when_the_sweep_is_killed_with_sigkill(tmp_path: Path) -> None:
+    """kill -9 of the parent runs no cleanup code: the workers must die by themselves."""
+    proc, gate, _ = _gated_sweep(tmp_path)
+    try:
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, "the workers are not children of the sweep"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        _wait_for(lambda: not any(_alive(w) for w in workers),
+                  "the workers to die with their parent", 60)
+    finally:
+        (gate / "release").touch()   # if they did not, let them finish instead of hanging
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_workers_must_be_within_one_and_a_multiple_of_the_cores() -> None:
+    top = MAX_WORKERS_PER_CORE * (os.cpu_count() or 1)
+    assert max_workers() == top
+    for bad in (0, -1, top + 1):
+        with pytest.raises(UserError, match="--workers: must be between 1 and"):
+            check_workers(bad)
+    assert check_workers(1) == 1
+    assert check_workers(top) == top
+
+
+@pytest.mark.parametrize("command", ["sweep", "reproduce"])
+@pytest.mark.parametrize("workers", ["0", "100000"])
+def test_a_bad_workers_flag_is_exit_2_before_anything_runs(
+        command: str, workers: str, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from rmpc_cli.cli import app
+
+    args = ["alpha", "--values", "1"] if command == "sweep" else ["--quick"]
+    out = tmp_path / "results"
+    result = CliRunner().invoke(app, [command, *args, "--workers", workers, "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    assert "--workers" in result.output
+    assert not out.exists()
+
+
+ORPHAN = """
+import os, sys
+import rmpc_cli.executors as ex
+if sys.argv[1] == "watchdog":
+    ex._die_with_parent = lambda: False   # as where prctl does not exist
+parent = os.getpid()
+ready_r, ready_w = os.pipe()
+child = os.fork()
+if child == 0:
+    ex._worker_init(parent)
+    os.write(ready_w, b"1")
+    while True:      # a worker busy computing, forever
+        pass
+os.read(ready_r, 1)  # the child has armed its death signal or its watchdog
+print(child, flush=True)
+os._exit(0)          # like kill -9: no cleanup runs
+"""
+
+
+@pytest.mark.skipif(not LINUX, reason="reads /proc")
+@pytest.mark.parametrize("mechanism", ["prctl", "watchdog"])
+def test_a_worker_dies_when_its_parent_dies(mechanism: str) -> None:
+    proc = subprocess.run([sys.executable, "-c", ORPHAN, mechanism], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120, check=True)
+    child = int(proc.stdout.split()[0])
+    try:
+        _wait_for(lambda: not _alive(child), "the orphaned worker to exit", 60)
+    finally:
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)

@@ -29,6 +29,7 @@ from rmpc_cli.sweep import (
     parse_values,
     plan,
 )
+from tests import gated
 
 runner = CliRunner()
 
@@ -286,7 +287,7 @@ def test_results_are_identical_whatever_the_executor(spec_file: Path, tmp_path: 
 
 
 def test_executor_rejects_zero_workers() -> None:
-    with pytest.raises(UserError, match="at least 1"):
+    with pytest.raises(UserError, match="--workers: must be between 1 and"):
         Executor(0)
 
 
@@ -302,27 +303,47 @@ simulation: {duration: 30.0}
 """
 
 
-def _mtimes(root: Path) -> dict[str, int]:
-    return {p.name: (p / "metrics.json").stat().st_mtime_ns for p in find_runs(root)}
+MARK = "kept.marker"
+
+
+def _mark(root: Path) -> set[str]:
+    """Put a marker file in every run folder: a run that is redone replaces its folder (and
+    loses the marker), a skipped one keeps it. (Not mtimes: a clock tick can hold two runs.)"""
+    names = set()
+    for folder in find_runs(root):
+        (folder / MARK).touch()
+        names.add(folder.name)
+    return names
+
+
+def _marked(root: Path) -> set[str]:
+    return {folder.name for folder in find_runs(root) if (folder / MARK).exists()}
 
 
 def test_resume_after_a_kill_skips_finished_runs(tmp_path: Path) -> None:
+    """The sweep is killed while its third run is held at a gate (:mod:`tests.gated`): two
+    runs are then on disk whatever the machine's speed."""
     spec = tmp_path / "slow.yaml"
     spec.write_text(SLOW_SPEC, encoding="utf-8")
-    out = tmp_path / "results"
+    out, gate = tmp_path / "results", tmp_path / "gate"
+    gate.mkdir()
     values = "0.5,1,1.5,2,2.5,3"
-    cmd = [sys.executable, "-m", "rmpc_cli", "sweep", "alpha", "--spec", str(spec),
-           "--values", values, "--workers", "1", "--no-plots", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [sys.executable, "-m", "tests.gated", str(gate), "2", "sweep", "alpha",
+           "--spec", str(spec), "--values", values, "--workers", "1", "--no-plots",
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[1],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
-        while not find_runs(out) and time.monotonic() < deadline and proc.poll() is None:
+        deadline = time.monotonic() + 120
+        while not gated.started(gate) and proc.poll() is None:
+            assert time.monotonic() < deadline, "the third run never started"
             time.sleep(0.02)
+        assert proc.poll() is None, "the sweep ended before its third run"
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-    done = _mtimes(out)
-    assert 1 <= len(done) < 6, "the sweep should have been killed mid-way"
+    done = _mark(out)
+    assert len(done) == 2, "two runs finish before the gate"
     assert not (out / "tslow" / "summary.csv").exists()
 
     result = sweep("alpha", "--spec", str(spec), "--values", values, "--workers", "1",
@@ -333,8 +354,7 @@ def test_resume_after_a_kill_skips_finished_runs(tmp_path: Path) -> None:
     assert all(r["ssd_m2"] for r in rows)
     runs = find_runs(out)
     assert sorted(p.name for p in runs) == sorted(r["run_id"] for r in rows)
-    after = _mtimes(out)
-    assert all(after[name] == mtime for name, mtime in done.items()), "a finished run was redone"
+    assert _marked(out) == done, "a finished run was redone"
     leftovers = [p for p in (out / "tslow").iterdir() if p.name.startswith(".")]
     assert leftovers == []
     for folder in runs:
@@ -349,14 +369,11 @@ def test_resume_reruns_a_run_whose_spec_changed(spec_file: Path, tmp_path: Path)
     args = ("alpha", "--spec", str(spec_file), "--values", "1,2", "--workers", "1",
             "--no-plots", "--out", str(out))
     assert sweep(*args).exit_code == 0
-    before = _mtimes(out)
+    before = _mark(out)
     first = sorted(before)[0]
     tampered = out / "tsweep" / first / "spec.yaml"
     tampered.write_text(tampered.read_text().replace("t_step: 0.5", "t_step: 0.7"))
-    time.sleep(0.01)
     assert sweep(*args, "--resume").exit_code == 0
-    after = _mtimes(out)
-    assert after[first] != before[first]
-    others = [name for name in before if name != first]
-    assert all(after[name] == before[name] for name in others)
+    assert sorted(p.name for p in find_runs(out)) == sorted(before)
+    assert _marked(out) == before - {first}, "only the tampered run is redone"
     assert "t_step: 0.5" in tampered.read_text()
