@@ -123,10 +123,26 @@ def test_warm_and_cold_starts_agree_at_and_away_from_zero_entries() -> None:
 
 
 def test_problem_is_dpp_and_solves_without_warnings() -> None:
+    """The declaration is DPP and CVXPY warns about nothing when it solves it.
+
+    ``CvxpyQP.solve`` silences solver warnings (inaccurate answers are counted instead), so
+    the problem is solved here directly, with every warning recorded: a non-DPP declaration
+    would warn that it is re-compiled on every solve.
+    """
+    import warnings
+
+    import cvxpy as cp
+
     st = structure(10, 5, 10.0, 0.0, 0.0, 0.1, Limits.from_vehicle(BIKE, 0.61, 0.5, 0.2))
     qp = CvxpyQP(st, "clarabel")
     assert qp.is_dpp()
-    qp.solve(lti_data(10, 0.2, 0.5, 0.0, 0.0))  # filterwarnings=error fails on any warning
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for y0 in (0.5, -0.3):   # the second solve re-uses the compiled problem
+            qp.assign(lti_data(10, 0.2, y0, 0.0, 0.0))
+            qp.problem.solve(solver="CLARABEL")
+            assert qp.problem.status == cp.OPTIMAL
+    assert [str(w.message) for w in caught] == []
 
 
 TABLE1 = {"model": "weight_tuning", "ts": 0.2, "horizon": 10, "control_horizon": 5}
