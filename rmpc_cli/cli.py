@@ -62,6 +62,19 @@ def guarded(debug: bool) -> Iterator[None]:
         raise typer.Exit(1) from None
 
 
+def _warn_path_end(rows: list[dict[str, Any]]) -> None:
+    """One warning line if any run drove past the end of its (open) path."""
+    ended = [r["path_end_s"] for r in rows if r.get("path_end_s") is not None]
+    if not ended:
+        return
+    if len(rows) == 1:
+        what = f"the run drove past the end of its path at t = {ended[0]:.6g} s"
+    else:
+        what = f"{len(ended)} of {len(rows)} runs drove past the end of their path"
+    err.print(f"[yellow]warning:[/] {what}; the reference goes on straight from there "
+              "(path_end_s in metrics.json)", highlight=False, soft_wrap=True)
+
+
 def _version(value: bool) -> None:
     if value:
         out.print(f"rmpc {__version__}")
@@ -137,6 +150,7 @@ def run(
             progress.close()
         out.print(metrics_table(escape(f"{experiment.name}: {outcome.folder}"), outcome.metrics))
         out.print(escape(f"wrote {outcome.folder}"), soft_wrap=True, highlight=False)
+        _warn_path_end([outcome.metrics])
         status = outcome.metrics["status"]
         if status != "ok":
             message = outcome.run.info["message"]
@@ -316,6 +330,7 @@ def sweep(
                 sw.sweep_figures(grid, out_dir)
             _print_sweep(grid)
             out.print(f"summary: {summary}")
+            _warn_path_end(grid.rows)
             failed = [r for r in grid.rows if r["status"] == "error"]
             if failed:
                 err.print(f"[bold red]error:[/] {len(failed)} of {len(grid.rows)} runs raised "

@@ -12,6 +12,7 @@ METRIC_KEYS = (
     "ssd_m2", "rms_error_m", "max_abs_error_m", "steps", "solver_failures",
     "solver_inaccurate", "max_steer_rate_rad_s", "time_per_iteration_s", "median_step_s",
     "p95_step_s", "max_step_s", "first_step_s", "total_time_s", "realtime_factor",
+    "path_end_s",
 )
 
 
@@ -47,7 +48,19 @@ def compute_metrics(run: Run) -> dict[str, Any]:
         "first_step_s": float(times[0]) if len(times) else 0.0,
         "total_time_s": total,
         "realtime_factor": simulated / total if total > 0 else None,
+        "path_end_s": path_end_time(run),
         "status": run.info.get("run_status", "ok"),
         "solver": run.info.get("solver", ""),
         "controller": run.spec["controller"]["model"],
     }
+
+
+def path_end_time(run: Run) -> float | None:
+    """When the run drove past the end of its open path: the first logged ``t`` (s) whose
+    ``progress`` exceeds the path's length (``run.info["path_end_m"]``, m); None if it never
+    did, and for a signal or a closed path (which has no end)."""
+    end = run.info.get("path_end_m")
+    if end is None or not run.steps:
+        return None
+    past = np.flatnonzero(run.column("progress") > end)
+    return float(run.column("t")[past[0]]) if past.size else None

@@ -133,6 +133,7 @@ def simulate(
         "message": message,
         "solver_failures": failures,
         "solver_inaccurate": sum(1 for s in statuses if s == STATUS_INACCURATE),
+        "path_end_m": reference.end(),
     }
     return Run(data=data, spec=spec_to_data(spec), info=info)
 

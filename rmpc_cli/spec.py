@@ -183,6 +183,7 @@ class CircleRef(_Ref):
 
     shape: Literal["circle"]
     radius: Positive = Field(40.0, description="[m]")
+    laps: Positive = Field(1.0, description="laps the default duration drives (closed path)")
 
 
 class FigureEightRef(_Ref):
@@ -190,6 +191,7 @@ class FigureEightRef(_Ref):
 
     shape: Literal["figure_eight"]
     radius: Positive = Field(30.0, description="loop radius [m]")
+    laps: Positive = Field(1.0, description="laps the default duration drives (closed path)")
 
 
 class WaypointsRef(_Ref):

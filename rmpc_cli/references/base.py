@@ -89,6 +89,10 @@ class Reference(Protocol):
         """Start ``(x, y, psi)`` of a path, or None for a signal."""
         ...
 
+    def end(self) -> float | None:
+        """Arc length (m) where an open path ends; None for a signal or a closed path."""
+        ...
+
     def drawing(self, t_end: float, speed: float) -> Drawing:
         """Centre line (and cones) for figures, up to ``t_end`` s at ``speed`` m/s."""
         ...

@@ -6,8 +6,15 @@ continuous (unwrapped) headings and curvatures. Between samples it is a cubic He
 it continues straight along its first / last heading.
 
 Closed curves (:func:`circle`, :func:`figure_eight`) are *unrolled*: their samples cover one lap
-plus a quarter lap more (so a horizon window near the end of the lap still sees the curve, not
-the straight extension), while :attr:`Path.length` is one lap, so a run lasts one lap by default.
+plus a quarter lap more, while :attr:`Path.length` is one lap. A :class:`Path` itself is open
+(straight past its samples); a :class:`PathReference` with a ``period`` (one lap, m) makes its
+tracker go round and round: arc lengths beyond the samples map back by whole laps
+(:func:`wrap_arclength`), so the first lap and a quarter use the samples as they are (runs
+within them give the numbers they always gave) and later laps repeat them. Progress keeps
+increasing (it is the arc length driven). See ``docs/references.md``.
+
+Building a path refuses absurd sizes before allocating anything: at most
+:data:`MAX_PATH_SAMPLES` samples (:class:`PathSizeError`).
 
 Shape builders: :func:`lane_change`, :func:`double_lane_change` (ISO 3888-1, with cones),
 :func:`circle`, :func:`figure_eight`, :func:`waypoints` (from points, see
@@ -39,6 +46,34 @@ DEFAULT_DS = 0.05
 
 CLOSED_EXTRA = 0.25
 """Fraction of a lap a closed curve's samples extend past one lap."""
+
+MAX_PATH_SAMPLES = 200_000
+"""Most samples a path may have: 10 km at the default 5 cm spacing (a circle of radius up to
+about 1.27 km, a figure-eight loop up to about 0.64 km). A path this size takes ~100 MB."""
+
+
+class PathSizeError(ValueError):
+    """A path would need more than :data:`MAX_PATH_SAMPLES` samples (or an infinite number)."""
+
+
+def _check_samples(total: float, ds: float) -> None:
+    """Raise :class:`PathSizeError` unless ``total`` m at spacing ``ds`` m fits the limit."""
+    count = total / ds if ds > 0 else math.inf
+    if not count <= MAX_PATH_SAMPLES:   # also catches inf and NaN
+        raise PathSizeError(f"the path would be {total:.6g} m long: {count:.3g} samples at "
+                            f"{ds:g} m, above the limit of {MAX_PATH_SAMPLES:,} "
+                            f"({MAX_PATH_SAMPLES * ds:g} m)")
+
+
+def wrap_arclength(s: float, span: float, period: float) -> float:
+    """Arc length ``s`` (m) of a closed path mapped onto its samples ``[0, span]``.
+
+    Unchanged up to ``span``; beyond, shifted back by whole laps ``period`` (m) into
+    ``(span - period, span]``. ``span >= period`` (the samples cover at least one lap).
+    """
+    if not s > span:
+        return s
+    return min(s - period * math.ceil((s - span) / period), span)
 
 # (r, dr/du, d2r/du2), each shape (k, 2), of a parametric curve at parameters u (k,).
 Parametric = Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]]
@@ -111,6 +146,15 @@ class Path:
         pts = _distinct_points(xy)
         if smoothing < 0 or not math.isfinite(smoothing):
             raise ValueError(f"smoothing must be >= 0, got {smoothing}")
+        _check_samples(float(np.sum(np.hypot(*np.diff(pts, axis=0).T))), ds)
+        if pts.shape[0] == 2:   # a straight line (a spline of degree 1 has no curvature)
+            p0, d = pts[0], pts[1] - pts[0]
+
+            def line(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+                ones = np.ones_like(u)[:, None]
+                return p0 + u[:, None] * d, ones * d, np.zeros((u.shape[0], 2))
+
+            return _from_parametric(line, 0.0, 1.0, ds)
         degree = min(3, pts.shape[0] - 1)
         tck, _ = interpolate.splprep([pts[:, 0], pts[:, 1]], s=smoothing * pts.shape[0],
                                      k=degree)
@@ -264,6 +308,7 @@ def _grid(total: float, ds: float) -> tuple[int, float]:
     """Number of intervals and the spacing (m) that divides ``total`` (m) evenly, near ``ds``."""
     if not (total > 0 and ds > 0):
         raise ValueError("path length and ds must be positive")
+    _check_samples(total, ds)
     n = max(1, math.ceil(total / ds - 1e-9))
     return n, total / n
 
@@ -271,7 +316,9 @@ def _grid(total: float, ds: float) -> tuple[int, float]:
 def _from_parametric(curve: Parametric, u0: float, u1: float, ds: float,
                      length: float | None = None) -> Path:
     """Resample a parametric curve ``r(u)``, u in [u0, u1], at uniform arc length."""
-    fine = np.linspace(u0, u1, 4 * max(2, math.ceil(_rough_length(curve, u0, u1) / ds)) + 1)
+    rough = _rough_length(curve, u0, u1)
+    _check_samples(rough, ds)   # before the fine grid (4 nodes per sample) is allocated
+    fine = np.linspace(u0, u1, 4 * max(2, math.ceil(rough / ds)) + 1)
     s_fine = np.concatenate([[0.0], np.cumsum(_arc(curve, fine[:-1], fine[1:]))])
     n, step = _grid(float(s_fine[-1]), ds)
     target = np.arange(n + 1) * step
@@ -330,7 +377,7 @@ class _Piece:
 def _from_curvature(pieces: Sequence[_Piece], ds: float, length: float | None = None) -> Path:
     """Integrate a piecewise curvature profile from the origin, heading +x."""
     starts = np.concatenate([[0.0], np.cumsum([p.length for p in pieces])])
-    n, step = _grid(float(starts[-1]), ds)
+    n, step = _grid(float(starts[-1]), ds)   # checks the size before allocating
     sig = np.arange(2 * n + 1) * (0.5 * step)   # half-step grid for Simpson's rule
     which = np.clip(np.searchsorted(starts, sig, side="right") - 1, 0, len(pieces) - 1)
     turns = np.concatenate([[0.0], np.cumsum([float(p.turn(np.array(p.length))) for p in pieces])])
@@ -402,6 +449,7 @@ def lane_change(offset: float = 3.5, start: float = 20.0, length: float = 30.0,
     """
     if length <= 0 or start < 0 or exit_length < 0:
         raise ValueError("lane_change needs length > 0, start >= 0 and exit_length >= 0")
+    _check_samples(start + length + exit_length, ds)
     return _lateral_path(start + length + exit_length, [(start, length, offset)], ds)
 
 
@@ -470,6 +518,7 @@ def double_lane_change(start: float = 20.0, vehicle_width: float = 1.8, offset: 
     """
     if vehicle_width <= 0 or start < 0 or cone_spacing <= 0:
         raise ValueError("double_lane_change needs vehicle_width > 0, start >= 0, spacing > 0")
+    _check_samples(start + 125.0, ds)
     secs = dlc_sections(start, vehicle_width, offset)
     moves = [(secs[1].x_start, 30.0, offset), (secs[3].x_start, 25.0, -offset)]
     path = _lateral_path(secs[-1].x_end, moves, ds)
@@ -660,6 +709,11 @@ class PathTracker:
     same point and window as the one before (the error's, without measurement noise) reuses
     its answer.
 
+    With a ``period`` (a closed path, one lap in m) the path goes round for ever: a search or
+    a window beyond the samples continues from the lap's start (:func:`wrap_arclength`), and
+    progress keeps increasing past one lap. Before ``s = 0`` (the first search looks a little
+    back) and on a path without a period, the path continues straight, as :class:`Path` does.
+
     Parameters
     ----------
     path : Path
@@ -670,12 +724,18 @@ class PathTracker:
         Smallest lookback and lookahead (m).
     first_search : float, optional
         Arc length (m) searched from the start on the first call.
+    period : float or None, optional
+        Lap length (m) of a closed path, ``0 < period <= path.span``; None: an open path.
     """
 
     def __init__(self, path: Path, speed: float, min_window: float = 3.0,
-                 first_search: float = 50.0) -> None:
+                 first_search: float = 50.0, period: float | None = None) -> None:
         if speed <= 0 or min_window <= 0:
             raise ValueError("PathTracker needs speed > 0 and min_window > 0")
+        if period is not None and not 0 < period <= path.span:
+            raise ValueError(f"a closed path's period must lie in (0, {path.span}], "
+                             f"got {period}")
+        self._period = None if period is None else float(period)
         self._path = path
         self._kernel = path.kernel
         self._speed = float(speed)
@@ -702,9 +762,39 @@ class PathTracker:
         key = _SEARCH_KEY.pack(px, py, lo, hi)
         if self._last is not None and self._last[0] == key:
             return self._last[1]
-        found = self._kernel.locate(px, py, float(lo), float(hi))
+        if self._period is None or not hi > self._kernel.span:
+            found = self._kernel.locate(px, py, float(lo), float(hi))
+        else:
+            found = self._locate_round(px, py, float(lo), float(hi), self._period)
         self._last = (key, found)
         return found
+
+    def _locate_round(self, px: float, py: float, lo: float, hi: float,
+                      period: float) -> tuple[float, float, float, float]:
+        """:meth:`_locate` on a closed path for a window reaching past the samples.
+
+        The window ``[lo, hi]`` is cut where it leaves the samples; each piece is shifted
+        back by whole laps onto them and searched; the nearest answer wins (the first on a
+        tie), its arc length shifted forward again.
+        """
+        span = self._kernel.span
+        hi = min(hi, lo + span)   # the samples hold a whole lap: more repeats the same points
+        shift = 0.0 if not lo > span else period * math.ceil((lo - span) / period)
+        a = lo - shift
+        best: tuple[float, float, float, float] | None = None
+        best2 = math.inf
+        while True:
+            b = hi - shift
+            top = b if b <= span else span
+            if top > a or best is None:
+                s, cross, x, y = self._kernel.locate(px, py, a, top)
+                d2 = (px - x) * (px - x) + (py - y) * (py - y)
+                if best is None or d2 < best2:
+                    best, best2 = (s + shift, cross, x, y), d2
+            if b <= span:
+                return best
+            shift += period
+            a = span - period
 
     def _ahead(self, step: float, horizon: int) -> WindowPlan:
         """The window offsets ``step * i`` (m), i = 1..horizon, and buffers, kept for the run."""
@@ -726,10 +816,18 @@ class PathTracker:
         self._s_window = s_star
         plan = self._ahead(step, horizon)
         anchor = float(measured[2])
+        period = self._period
+        if period is not None:   # a later lap: the same place on the samples
+            s_star = wrap_arclength(s_star, self._kernel.span, period)
         fast = self._kernel.window(s_star, plan, anchor)
         if fast is not None:
             return Window(points=fast[0], headings=fast[1])
-        pts, heads = self._path.sample(s_star + plan.offsets)
+        s = s_star + plan.offsets
+        if period is not None:
+            span = self._kernel.span
+            s = np.where(s > span, np.minimum(s - period * np.ceil((s - span) / period), span),
+                         s)
+        pts, heads = self._path.sample(s)
         return Window(points=pts, headings=unwrap_near(heads, anchor))
 
     def error(self, t: float, true_state: FloatArray) -> ErrorSample:
@@ -759,21 +857,42 @@ class PathReference:
     path: Path
     cones: list[FloatArray] = field(default_factory=list)
     kind: Literal["signal", "path"] = "path"
+    #: lap length (m) of a closed path (it goes round for ever); None for an open path
+    period: float | None = None
+    #: laps (closed) or passes (open) that the default duration drives
+    laps: float = 1.0
 
     def tracker(self, speed: float) -> PathTracker:
         """A fresh :class:`PathTracker` at ``speed`` m/s."""
-        return PathTracker(self.path, speed)
+        return PathTracker(self.path, speed, period=self.period)
 
     def default_duration(self, speed: float) -> float | None:
-        """Time (s) to drive :attr:`Path.length` once at ``speed`` m/s."""
-        return self.path.length / speed
+        """Time (s) to drive :attr:`laps` times :attr:`Path.length` at ``speed`` m/s.
+
+        Raises
+        ------
+        UserError
+            If that time is not a finite number (a speed far too small for the path).
+        """
+        duration = self.laps * self.path.length / speed
+        if not math.isfinite(duration):
+            raise ReferenceDataError(
+                f"vehicle.speed: {speed:g} m/s is too slow for a {self.path.length:g} m path"
+                " (the default duration is not a finite number); give simulation.duration")
+        return duration
+
+    def end(self) -> float | None:
+        """Arc length (m) where an open path ends, None for a closed one (it never ends)."""
+        return None if self.period is not None else self.path.length
 
     def initial_pose(self) -> tuple[float, float, float] | None:
         """The path's start ``(x, y, psi)`` (m, m, rad)."""
         return self.path.start_pose()
 
     def drawing(self, t_end: float, speed: float) -> Drawing:
-        """Centre line from s = 0 to ``max(length, t_end * speed)`` (straight past the end)."""
-        s_end = max(self.path.length, t_end * speed)
+        """Centre line from s = 0 to ``max(length, t_end * speed)`` (straight past the end);
+        one lap of a closed path."""
+        s_end = self.path.length if self.period is not None else max(self.path.length,
+                                                                      t_end * speed)
         line, _ = self.path.sample(np.linspace(0.0, s_end, min(4001, math.ceil(s_end / 0.25) + 2)))
         return Drawing(line=line, cones=[c.copy() for c in self.cones])

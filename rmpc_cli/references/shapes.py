@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path as FsPath
+
+import numpy as np
 
 from rmpc_cli.errors import ReferenceDataError
 from rmpc_cli.references import paths
+from rmpc_cli.references.base import FloatArray
 from rmpc_cli.references.paths import PathReference
 from rmpc_cli.spec import (
     CircleRef,
@@ -17,24 +21,70 @@ from rmpc_cli.spec import (
     _Ref,
 )
 
+#: the spec keys that size each path shape: named when its path cannot be built
+SIZE_KEYS = {
+    "lane_change": "reference.length",
+    "double_lane_change": "reference.start",
+    "circle": "reference.radius",
+    "figure_eight": "reference.radius",
+    "waypoints": "reference.file",
+    "track": "reference.shape",
+}
+
 
 def build_path_reference(ref: _Ref, base_dir: FsPath) -> PathReference:
-    """The path a spec block describes (a waypoints file is relative to ``base_dir``)."""
+    """The path a spec block describes (a waypoints file is relative to ``base_dir``).
+
+    Raises
+    ------
+    ReferenceDataError
+        One line naming the key, if the path cannot be built: too many samples
+        (:data:`~rmpc_cli.references.paths.MAX_PATH_SAMPLES`, checked before allocating),
+        an overflow, or a malformed waypoints file.
+    """
+    shape = str(getattr(ref, "shape", ""))
+    key = SIZE_KEYS.get(shape, "reference")
+    if isinstance(ref, WaypointsRef):
+        points = paths.load_waypoints(base_dir / ref.file)
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            return _build(ref, points if isinstance(ref, WaypointsRef) else None)
+    except paths.PathSizeError as exc:
+        raise ReferenceDataError(f"{_culprit(ref, key)}: {exc}") from None
+    except (ValueError, ArithmeticError) as exc:   # FloatingPointError, OverflowError
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        where = f"{base_dir / ref.file}: " if isinstance(ref, WaypointsRef) else ""
+        raise ReferenceDataError(f"{_culprit(ref, key)}: {where}cannot build the {shape} "
+                                 f"path ({text[:200]})") from None
+
+
+def _culprit(ref: _Ref, default: str) -> str:
+    """The key to blame when a path cannot be built: among the shape's non-zero lengths, the
+    one whose magnitude is farthest from 1 m (e.g. ``length: 1e-300`` beside ``offset:
+    3.5``); ``default`` for a shape without any (a waypoints file, the track)."""
+    values = {name: abs(float(value)) for name, value in ref.model_dump().items()
+              if name in ("offset", "start", "length", "radius", "vehicle_width")
+              and isinstance(value, int | float) and value != 0}
+    if not values:
+        return default
+    name = max(values, key=lambda k: abs(math.log10(values[k])))
+    return f"reference.{name}"
+
+
+def _build(ref: _Ref, points: FloatArray | None) -> PathReference:
     if isinstance(ref, LaneChangeRef):
         return PathReference(paths.lane_change(ref.offset, ref.start, ref.length))
     if isinstance(ref, DoubleLaneChangeRef):
         path, cones = paths.double_lane_change(ref.start, ref.vehicle_width)
         return PathReference(path, cones)
     if isinstance(ref, CircleRef):
-        return PathReference(paths.circle(ref.radius))
+        path = paths.circle(ref.radius)
+        return PathReference(path, period=path.length, laps=ref.laps)
     if isinstance(ref, FigureEightRef):
-        return PathReference(paths.figure_eight(ref.radius))
+        path = paths.figure_eight(ref.radius)
+        return PathReference(path, period=path.length, laps=ref.laps)
     if isinstance(ref, TrackRef):
         return PathReference(paths.track())
-    if isinstance(ref, WaypointsRef):
-        points = paths.load_waypoints(base_dir / ref.file)
-        try:
-            return PathReference(paths.waypoints(points, ref.smoothing))
-        except ValueError as exc:
-            raise ReferenceDataError(f"{base_dir / ref.file}: {exc}") from None
+    if isinstance(ref, WaypointsRef) and points is not None:
+        return PathReference(paths.waypoints(points, ref.smoothing))
     raise ReferenceDataError(f"reference.shape: {ref!r} is not a path shape")

@@ -91,6 +91,9 @@ class SignalReference:
     def initial_pose(self) -> tuple[float, float, float] | None:
         return None
 
+    def end(self) -> float | None:
+        return None
+
     def drawing(self, t_end: float, speed: float) -> Drawing:
         t = np.linspace(0.0, t_end, 801)
         return Drawing(line=np.column_stack([speed * t, self.signal(t)]))
