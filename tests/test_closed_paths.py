@@ -179,6 +179,17 @@ def test_the_cli_warns_once_when_a_run_passes_the_end(tmp_path: FsPath) -> None:
     warnings = [line for line in res.output.splitlines() if "warning" in line.lower()]
     assert len(warnings) == 1, res.output
     assert "past the end of its path at t = 10.2 s" in warnings[0]   # Ts 0.2 s
+    # metrics.json's path_end_s from trajectory.csv: the first t whose progress > length
+    (folder,) = (tmp_path / "r" / "lc").iterdir()
+    import csv
+    import json
+
+    with (folder / "trajectory.csv").open(encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    length = resolve(make_spec(reference={"shape": "lane_change"}), FsPath()).reference.end()
+    first = next(float(r["t"]) for r in rows if float(r["progress"]) > length)
+    assert json.loads((folder / "metrics.json").read_text())["path_end_s"] == first
+    assert first == pytest.approx(10.2, abs=1e-12)   # step 51 of Ts 0.2 s
     res = runner.invoke(app, ["run", str(spec), "--no-plots", "--out", str(tmp_path / "r"),
                               "--set", "simulation.duration=5"])
     assert res.exit_code == 0

@@ -255,6 +255,7 @@ def test_metrics_recomputed_from_the_csv(case: RunFiles) -> None:
     assert m["realtime_factor"] == pytest.approx(len(case.rows) * ts / m["total_time_s"],
                                                  rel=1e-9)
     assert m["status"] == ("ok" if m["solver_failures"] == 0 else "solver_failures")
+    assert m["path_end_s"] is None   # a signal has no end
 
 
 def test_applied_steering_respects_the_limits(case: RunFiles) -> None:

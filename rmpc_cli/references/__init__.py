@@ -15,8 +15,10 @@ SHAPE_DOCS = {
                    " length [m]",
     "double_lane_change": "path: ISO 3888-1 double lane change after start [m] of approach;"
                           " cone lanes from vehicle_width [m]",
-    "circle": "path: circle of radius [m] from the origin heading +x, turning left",
-    "figure_eight": "path: left loop then right loop of radius [m], crossing at the origin",
+    "circle": "path (closed): circle of radius [m] from the origin heading +x, turning left;"
+              " goes round for the whole run, laps sets the default duration",
+    "figure_eight": "path (closed): left loop then right loop of radius [m], crossing at the"
+                    " origin; goes round for the whole run, laps sets the default duration",
     "waypoints": "path: smoothed curve through the x,y columns of a CSV file",
     "track": "path: our stand-in for the paper's Fig. 9 complete trajectory",
 }

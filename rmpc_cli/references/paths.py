@@ -49,7 +49,8 @@ CLOSED_EXTRA = 0.25
 
 MAX_PATH_SAMPLES = 200_000
 """Most samples a path may have: 10 km at the default 5 cm spacing (a circle of radius up to
-about 1.27 km, a figure-eight loop up to about 0.64 km). A path this size takes ~100 MB."""
+about 1.27 km, a figure-eight loop up to about 0.64 km). Building and tracking a path this
+size peaks near 120 MB."""
 
 
 class PathSizeError(ValueError):
@@ -537,7 +538,8 @@ def circle(radius: float = 40.0, ds: float = DEFAULT_DS) -> Path:
     """Circle of ``radius`` m from the origin heading +x, turning left (centre (0, radius)).
 
     Curvature ``+1 / radius``; :attr:`Path.length` is one lap ``2 pi radius``; the samples go
-    on for another quarter lap (:data:`CLOSED_EXTRA`) before the straight extension.
+    on for another quarter lap (:data:`CLOSED_EXTRA`) before the straight extension. A
+    :class:`PathReference` with ``period = length`` goes round for ever.
     """
     if radius <= 0:
         raise ValueError("circle radius must be positive")
@@ -553,7 +555,7 @@ def figure_eight(radius: float = 30.0, ds: float = DEFAULT_DS) -> Path:
     upper-left to the lower-right, and at the start/end from the lower-left to the upper-right;
     both passes head +x there). Curvature jumps from +1/radius to -1/radius at the crossing.
     :attr:`Path.length` is one lap ``4 pi radius``; the samples continue a quarter lap into
-    the left loop again.
+    the left loop again. A :class:`PathReference` with ``period = length`` goes round.
     """
     if radius <= 0:
         raise ValueError("figure_eight radius must be positive")
