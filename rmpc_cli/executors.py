@@ -139,27 +139,46 @@ def _die_with_parent() -> bool:
         return False
 
 
-def _watch_parent(parent: int) -> None:
-    """Exit this process as soon as its parent is no longer ``parent`` (it died)."""
+def _process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (a killed, unreaped process)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True   # no /proc here: existing is alive
+    return state != "Z"
+
+
+def _watch_parent(parent: int | None, root: int | None) -> None:
+    """Exit this process once its parent is no longer ``parent`` or ``root`` has died."""
     while True:
-        if os.getppid() != parent:
+        if (parent is not None and os.getppid() != parent) or (
+                root is not None and not _process_alive(root)):
             os._exit(1)
         time.sleep(WATCHDOG_PERIOD_S)
 
 
-def _worker_init(parent: int | None) -> None:
+def _worker_init(parent: int | None, root: int | None = None) -> None:
     """Worker initializer: die with the parent, leave Ctrl-C to it (no worker tracebacks).
 
     ``parent`` is the pid of the process expected to be this worker's parent (None: whatever
-    the parent is now, e.g. a fork server). Where ``prctl`` is unavailable a daemon thread
-    polls :func:`os.getppid`. The parent is checked again after arming the death signal:
-    a parent that died just before would otherwise never send it.
+    the parent is now). Where ``prctl`` is unavailable a daemon thread polls
+    :func:`os.getppid`. The parent is checked again after arming the death signal: a parent
+    that died just before would otherwise never send it. ``root`` is the pid of the ``rmpc``
+    process when it is not the parent (a fork server's workers): a fork server lives as long
+    as its workers do, so a thread watches ``root`` itself.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     expected = os.getppid() if parent is None else parent
-    if not _die_with_parent():
-        threading.Thread(target=_watch_parent, args=(expected,), daemon=True,
-                         name="rmpc-parent-watchdog").start()
+    armed = _die_with_parent()
+    if not armed or root is not None:
+        threading.Thread(target=_watch_parent, args=(None if armed else expected, root),
+                         daemon=True, name="rmpc-parent-watchdog").start()
     if os.getppid() != expected:   # the parent died before the death signal was armed
         os._exit(1)
 
@@ -290,10 +309,11 @@ class Executor:
             for module in (*PRELOAD, *self.preload):
                 importlib.import_module(module)  # the workers inherit them
         # fork and spawn workers are children of this process; forkserver ones are children
-        # of the server (which exits when this process dies)
-        parent = None if method == "forkserver" else os.getpid()
+        # of the server, which outlives this process while they run: they watch it instead
+        me = os.getpid()
+        initargs = (None, me) if method == "forkserver" else (me, None)
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                   initializer=_worker_init, initargs=(parent,))
+                                   initializer=_worker_init, initargs=initargs)
         self._pool, self.start_method = pool, method
         if method == "fork":
             # The first submit forks every worker (ProcessPoolExecutor does so for fork

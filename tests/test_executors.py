@@ -408,3 +408,48 @@ def test_a_worker_dies_when_its_parent_dies(mechanism: str) -> None:
     finally:
         if _alive(child):
             os.kill(child, signal.SIGKILL)
+
+
+FORKSERVER_ORPHANS = """
+import json, threading, time
+from rmpc_cli.executors import Executor
+
+if __name__ == "__main__":
+    threading.Thread(target=time.sleep, args=(600,), daemon=True).start()
+    with Executor(2) as ex:   # another thread runs: the workers come from a fork server
+        pool = ex._start_pool(2)
+        futures = [pool.submit(time.sleep, 600) for _ in range(2)]
+        while len(pool._processes) < 2:
+            time.sleep(0.01)
+        print(json.dumps({"method": ex.start_method,
+                          "workers": [p.pid for p in pool._processes.values()]}), flush=True)
+        time.sleep(600)
+"""
+
+
+@pytest.mark.skipif(not LINUX, reason="reads /proc")
+def test_fork_server_workers_die_when_the_parent_is_killed(tmp_path: Path) -> None:
+    """A fork server outlives its parent while its workers run: they watch the parent."""
+    with (tmp_path / "stderr").open("w") as se:
+        proc = subprocess.Popen([sys.executable, "-c", FORKSERVER_ORPHANS], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=se, text=True)
+    workers: list[int] = []
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()   # blocks until both workers exist
+        proc.stdout.close()
+        assert line, (tmp_path / "stderr").read_text()
+        info = json.loads(line)
+        assert info["method"] == "forkserver"
+        workers = info["workers"]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        _wait_for(lambda: not any(_alive(w) for w in workers),
+                  "the fork server's workers to exit", 60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for w in workers:
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
