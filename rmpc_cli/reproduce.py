@@ -18,6 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from rmpc_cli.executors import Executor
+from rmpc_cli.findings import (
+    LANE_MARGIN_M,
+    LANE_WIDTH_M,
+    VEHICLE_WIDTH_M,
+    decrease_verdict,
+    lane_sentence,
+)
+from rmpc_cli.references.paths import track_segments
 from rmpc_cli.report import (
     PAPER_TABLE2,
     TABLE2_PREFIX,
@@ -29,6 +37,7 @@ from rmpc_cli.report import (
     to_markdown,
 )
 from rmpc_cli.results import FIGURES_DIR, atomic_write_text, is_complete
+from rmpc_cli.run import Run
 from rmpc_cli.spec import parse_yaml
 from rmpc_cli.sweep import (
     Plan,
@@ -46,25 +55,37 @@ PAPER_DIR = Path("experiments") / "paper"
 REPORT_DIR = "report"
 QUICK_DURATION_S = 5.0
 
-#: what the paper reports for each experiment (one line each)
+#: what the paper says of each experiment: its own words (quoted) or the numbers it prints
 FINDINGS: dict[str, str] = {
-    "fig2_step_alpha": "Fig. 2: as alpha increases the controller is more aggressive in reaching"
-                       " the step; smaller alpha is more relaxed (no noise, Table 1 settings).",
-    "fig3_step_noise_original": "Fig. 3: with Gaussian output noise of amplitude 0.05 the"
-                                " half-aggressive controller (alpha 2.8, Ts 0.2 s, p 10) still"
-                                " tracks the step well.",
-    "fig3_step_noise_revised": "Fig. 3: the revised controller (Ts 0.05 s, p 20) improves the"
-                               " noisy step response over the original.",
-    "fig4_sine_noise_original": "Fig. 4: the original controller (Ts 0.2 s, p 10) on the noisy"
-                                " sine, the comparison for the revised one.",
-    "fig4_sine_noise_revised": "Fig. 4: the revised controller tracks the noisy sine"
-                               " significantly better than the original.",
+    "fig2_step_alpha": 'Fig. 2 (step response, "no disturbance or noise", "α is the only'
+                       ' variable that changes"): "As α is increased, the controller is more'
+                       ' aggressive in achieving the desired state. Conversely, as α is'
+                       ' decreased the controller is more relaxed in achieving the desired'
+                       ' state."',
+    "fig3_step_noise_original": 'Fig. 3: "Using the half aggressive controller shown in the'
+                                ' previous simulation with α = 2.8 as the original, we see that'
+                                ' with gaussian output disturbance, the controller tracks a'
+                                ' step response well."',
+    "fig3_step_noise_revised": 'Fig. 3: "adjusting the prediction horizon and sampling time'
+                               ' will improve the response. The revised controller has a'
+                               ' sampling time of 0.05 and a prediction horizon of twenty time'
+                               ' steps."',
+    "fig4_sine_noise_original": 'Fig. 4: "The next simulation uses a sine wave as the'
+                                ' reference trajectory while still having gaussian output'
+                                ' disturbance."',
+    "fig4_sine_noise_revised": 'Fig. 4: "From this simulation, the revised controller tracks'
+                               ' the sine wave significantly better than the original'
+                               ' controller."',
 }
 for _model, _values in PAPER_TABLE2.items():
     FINDINGS[f"{TABLE2_PREFIX}{_model}"] = (
-        f"Table 2 ({_model}): SSD {_values['ssd_m2']} m^2, "
+        f"Table 2 ({_model}, on the paper's own path): SSD {_values['ssd_m2']} m^2, "
         f"{_values['time_per_iteration_s']} s per iteration, "
         f"{_values['total_time_s']} s in total.")
+#: the swept parameter whose effect on SSD the paper describes (Fig. 2), and how we read it
+ALPHA_KEY = "controller.alpha"
+ALPHA_READING = ("Read as \"SSD decreases as alpha increases\" (the paper states no"
+                 " metric): ")
 #: experiments whose finding compares them with another one
 COMPARE = {"fig3_step_noise_revised": "fig3_step_noise_original",
            "fig4_sine_noise_revised": "fig4_sine_noise_original"}
@@ -134,7 +155,9 @@ def measured_text(pl: Plan, by_name: dict[str, Plan], entries: Sequence[Entry]) 
             lo, hi = min(ok), max(ok)
             text += f". Lowest SSD at {lo[1]} ({lo[0]:.4g}), highest at {hi[1]} ({hi[0]:.4g})"
         failed = sum(1 for r in rows if r.get("status") != "ok")
-        return text + (f"; {failed} run(s) not ok." if failed else ".")
+        text += f"; {failed} run(s) not ok." if failed else "."
+        verdict = alpha_verdict(pl)
+        return text if verdict is None else f"{text} {ALPHA_READING}{verdict}."
     row = rows[0]
     if row.get("status") == "error":
         return f"the run failed ({row.get('error')}); no numbers."
@@ -149,8 +172,17 @@ def measured_text(pl: Plan, by_name: dict[str, Plan], entries: Sequence[Entry]) 
     for entry in entries:
         if entry.experiment == pl.name and entry.paper is not None:
             ratio = entry.ratio("ssd_m2")
-            text += f"; SSD ours/paper {_fmt(ratio)}"
+            text += f"; SSD ours (on `track`) / paper (on its own path) {_fmt(ratio)}"
     return text + "."
+
+
+def alpha_verdict(pl: Plan) -> str | None:
+    """Whether SSD decreases with alpha over a sweep of ``controller.alpha`` alone, else None."""
+    if not pl.is_sweep or [p.key for p in pl.params] != [ALPHA_KEY]:
+        return None
+    pairs = [(p.swept[ALPHA_KEY], r["ssd_m2"]) for p, r in zip(pl.points, pl.rows, strict=True)
+             if r.get("status") == "ok" and isinstance(r.get("ssd_m2"), int | float)]
+    return decrease_verdict(pairs, "alpha", "SSD")
 
 
 def _copy_figures(pl: Plan, out_root: Path, dest: Path) -> list[tuple[str, Path]]:
@@ -175,23 +207,44 @@ def _copy_figures(pl: Plan, out_root: Path, dest: Path) -> list[tuple[str, Path]
     return shown
 
 
-def track_overlay(plans: Sequence[Plan], figures: Path) -> Path | None:
+def table2_runs(plans: Sequence[Plan]) -> list[tuple[Path, Run]]:
+    """(folder, run) of every complete run of the Table 2 experiments, in plan order."""
+    from rmpc_cli.results import read_run
+
+    return [(p.folder, read_run(p.folder)) for pl in plans if pl.name.startswith(TABLE2_PREFIX)
+            for p in pl.points if is_complete(p.folder)]
+
+
+def track_overlay(runs: Sequence[tuple[Path, Run]], figures: Path) -> Path:
     """Fig. 9: every Table 2 controller's path on the track, in one figure."""
     from rmpc_cli.experiment import resolve
     from rmpc_cli.plots import path_tracking, save_figure
-    from rmpc_cli.results import SPEC_FILE, read_run
+    from rmpc_cli.results import SPEC_FILE
     from rmpc_cli.spec import load_spec
 
-    folders = [p.folder for pl in plans if pl.name.startswith(TABLE2_PREFIX)
-               for p in pl.points if is_complete(p.folder)]
-    if not folders:
-        return None
-    runs = [read_run(folder) for folder in folders]
-    resolved = resolve(load_spec(folders[0] / SPEC_FILE), folders[0])
-    t_end = max(run.steps * float(run.spec["controller"]["ts"]) for run in runs)
-    drawing = resolved.reference.drawing(t_end, float(runs[0].spec["vehicle"]["speed"]))
-    fig = path_tracking(runs, drawing, title="Fig. 9: the Table 2 controllers on the track")
+    folder = runs[0][0]
+    resolved = resolve(load_spec(folder / SPEC_FILE), folder)
+    t_end = max(run.steps * float(run.spec["controller"]["ts"]) for _, run in runs)
+    speed = float(runs[0][1].spec["vehicle"]["speed"])
+    drawing = resolved.reference.drawing(t_end, speed)
+    fig = path_tracking([run for _, run in runs], drawing,
+                        title="Fig. 9: the Table 2 controllers on the track")
     return save_figure(fig, figures, "fig9_track_overlay")[0]
+
+
+def lane_lines(runs: Sequence[tuple[Path, Run]]) -> list[str]:
+    """Markdown lines: where each run leaves the lane (Fig. 9), computed from its columns."""
+    lines = [f"A run leaves the lane where its |cross-track error| first exceeds "
+             f"{LANE_MARGIN_M:.2f} m (half a {LANE_WIDTH_M:g} m lane minus half a "
+             f"{VEHICLE_WIDTH_M:g} m wide car); s is the arc length along the path "
+             "(`progress` in trajectory.csv) at that step.", ""]
+    for _, run in runs:
+        shape = run.spec.get("reference", {}).get("shape")
+        segments = track_segments() if shape == "track" else None
+        label = f"`{run.spec['controller']['model']}`"
+        lines.append("- " + lane_sentence(label, run.column("progress"), run.column("error"),
+                                          segments))
+    return [*lines, ""]
 
 
 def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
@@ -212,15 +265,18 @@ def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
         lines += [f"**Quick mode**: durations capped at {QUICK_DURATION_S:g} s; numbers are not"
                   " comparable with the paper's.", ""]
     lines += ["Generated by `rmpc reproduce`: every number below is measured from the runs in "
-              "this results folder.", "", "## Table 2", "",
-              "Timings are machine dependent: compare them with the paper's as ratios only.",
-              "", to_markdown(entries, True)]
-    overlay = track_overlay(plans, figures)
-    if overlay is not None:
+              "this results folder; the paper's words are quoted.", "", "## Table 2", "",
+              "Our Table 2 runs drive `track`, our stand-in for the paper's path (the paper "
+              "gives no coordinates for it): every ours/paper ratio compares our runs on "
+              "`track` with the paper's on its own path. Timings are machine dependent: compare "
+              "them with the paper's as ratios only.", "", to_markdown(entries, True)]
+    runs = table2_runs(plans)
+    if runs:
+        overlay = track_overlay(runs, figures)
         lines += ["## Fig. 9: the complete trajectory", "",
-                  "The paper's Fig. 9 overlays its controllers on the complete trajectory; ours"
-                  " overlays the Table 2 runs on `track`. The linear (baseline, weight-tuned)"
-                  " controllers lose the path past the 120 degree turn, as the paper's do.", "",
+                  "The paper's Fig. 9 is captioned \"Complete Trajectory\". Ours overlays the"
+                  " Table 2 runs on their path (`track`, our stand-in for the paper's).", "",
+                  *lane_lines(runs),
                   f"![Fig. 9 overlay]({overlay.relative_to(report).as_posix()})", ""]
     lines += ["## Experiments", ""]
     for pl in plans:

@@ -568,12 +568,47 @@ def track(ds: float = DEFAULT_DS) -> Path:
     10. right turn of 75 deg at radius 25 m, 10 m clothoids;
     11. straight 40 m (final heading -45 deg).
     """
-    deg = math.pi / 180.0
-    pieces = [_Piece(30.0), *_sideways(3.5, 40.0), _Piece(30.0),
-              *_turn(120 * deg, 30.0, 15.0), _Piece(40.0), *_turn(-90 * deg, 40.0, 15.0),
-              _Piece(30.0), *_weave(1 / TRACK_MIN_RADIUS, 25.0, 2), _Piece(30.0),
-              *_turn(-75 * deg, 25.0, 10.0), _Piece(40.0)]
+    pieces = [piece for _, section in _track_sections() for piece in section]
     return _from_curvature(pieces, ds)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A named stretch of a path: arc lengths ``start <= s < end`` (m)."""
+
+    name: str
+    start: float
+    end: float
+
+
+def _track_sections() -> list[tuple[str, list[_Piece]]]:
+    """The sections of :func:`track` in its docstring's order, each named, with its pieces."""
+    deg = math.pi / 180.0
+    return [("straight 30 m", [_Piece(30.0)]),
+            ("lane change left 3.5 m", _sideways(3.5, 40.0)),
+            ("straight 30 m", [_Piece(30.0)]),
+            ("left turn 120 deg, radius 30 m", _turn(120 * deg, 30.0, 15.0)),
+            ("straight 40 m", [_Piece(40.0)]),
+            ("right turn 90 deg, radius 40 m", _turn(-90 * deg, 40.0, 15.0)),
+            ("straight 30 m", [_Piece(30.0)]),
+            ("sine section 125 m", _weave(1 / TRACK_MIN_RADIUS, 25.0, 2)),
+            ("straight 30 m", [_Piece(30.0)]),
+            ("right turn 75 deg, radius 25 m", _turn(-75 * deg, 25.0, 10.0)),
+            ("straight 40 m", [_Piece(40.0)])]
+
+
+def track_segments() -> list[Segment]:
+    """The named sections of :func:`track` with their arc-length spans (m), in driving order.
+
+    A turn's span includes its clothoid transitions. The spans tile ``[0, length]``.
+    """
+    segments: list[Segment] = []
+    start = 0.0
+    for name, pieces in _track_sections():
+        end = start + sum(piece.length for piece in pieces)
+        segments.append(Segment(name, start, end))
+        start = end
+    return segments
 
 
 # --------------------------------------------------------------------------------------------
