@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from rich.markup import escape as escape_markup
 
 from rmpc_cli.errors import UserError
 from rmpc_cli.results import METRICS_FILE, SPEC_FILE, find_runs
@@ -255,7 +256,8 @@ def to_csv(entries: Sequence[Entry], with_paper: bool) -> str:
 
 
 def to_markdown(entries: Sequence[Entry], with_paper: bool) -> str:
-    """A GitHub Markdown table (4 significant digits)."""
+    """A GitHub Markdown table (4 significant digits); paper columns as :func:`paper_shown`."""
+    with_paper = paper_shown(entries, with_paper)
     titles = _titles(with_paper)
     lines = ["| " + " | ".join(titles) + " |",
              "|" + "|".join("---" if i < 3 else "---:" for i in range(len(titles))) + "|"]
@@ -273,7 +275,9 @@ def _tex(text: str) -> str:
 
 
 def to_latex(entries: Sequence[Entry], with_paper: bool) -> str:
-    """A LaTeX ``tabular`` (booktabs rules), 4 significant digits."""
+    """A LaTeX ``tabular`` (booktabs rules), 4 significant digits; paper columns as
+    :func:`paper_shown`."""
+    with_paper = paper_shown(entries, with_paper)
     titles = _titles(with_paper)
     spec = "lll" + "r" * (len(titles) - 3)
     lines = [f"\\begin{{tabular}}{{{spec}}}", r"\toprule",
@@ -284,17 +288,105 @@ def to_latex(entries: Sequence[Entry], with_paper: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+def paper_shown(entries: Sequence[Entry], with_paper: bool) -> bool:
+    """Whether the human formats (rich, md, latex) show paper columns: asked for, and at
+    least one row has the paper's values (CSV keeps its columns whatever the rows hold)."""
+    return with_paper and any(entry.paper is not None for entry in entries)
+
+
+def compact(value: float) -> str:
+    """4 significant digits, exponent without ``+`` or leading zeros (``1.211e5``)."""
+    text = f"{value:.4g}"
+    if "e" in text:
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}e{int(exponent)}"
+    return text
+
+
+#: rich columns: metric, header, scale to the shown unit
+RICH_METRICS = (("ssd_m2", "SSD m^2", 1.0), ("time_per_iteration_s", "ms/step", 1e3),
+                ("total_time_s", "total s", 1.0))
+
+
+def _rich_rows(entries: Sequence[Entry]) -> list[tuple[str, Entry | None]]:
+    """(first cell, entry) rows: an experiment with one entry that its name already says
+    (``table2_velocity``) is one row; any other gets a heading row (entry None, with the
+    model when its entries share one that their labels do not show), then a row per group."""
+    by_exp: dict[str, list[Entry]] = {}
+    for entry in entries:
+        by_exp.setdefault(entry.experiment, []).append(entry)
+    rows: list[tuple[str, Entry | None]] = []
+    for name, group in by_exp.items():
+        if len(group) == 1 and name.endswith(group[0].group):
+            rows.append((escape_markup(name), group[0]))
+            continue
+        models = {e.model for e in group}
+        heading = name
+        if len(models) == 1 and all(e.group != e.model for e in group):
+            heading += f" ({group[0].model})"
+        rows.append((escape_markup(heading), None))
+        rows += [(f"  {escape_markup(e.group)}", e) for e in group]
+    return rows
+
+
 def to_rich(entries: Sequence[Entry], with_paper: bool) -> Any:
-    """A :class:`rich.table.Table` of the entries."""
+    """A :class:`rich.table.Table` of the entries that fits 80 columns.
+
+    One row per entry; a metric cell holds our value and, under it in brackets, the paper's
+    (Table 2 rows only), with a ``ours/paper`` column beside it. Paper lines and ratio
+    columns appear only when some row has paper values; numbers have 4 significant digits,
+    time per step in ms. Numeric columns never shrink below their widest cell (the label
+    column wraps instead).
+    """
+    from rich import box
     from rich.table import Table
 
-    table = Table(title="Table 2: tracking error and timing (ratio = ours/paper)",
-                  header_style="bold")
-    for i, title in enumerate(_titles(with_paper, short=True)):
-        table.add_column(title, justify="left" if i < 3 else "right")
-    for entry in entries:
-        table.add_row(*_cells(entry, with_paper, _short))
+    show = paper_shown(entries, with_paper)
+    title = "Table 2: tracking error and timing"
+    if show:
+        title += (" (in brackets: the paper's value; ours/paper: our runs on our path vs the"
+                  " paper's on its own)")
+    table = Table(title=title, header_style="bold", box=box.SIMPLE_HEAD, padding=0,
+                  show_edge=False)
+    rows: list[list[str]] = []
+    for label, maybe in _rich_rows(entries):
+        if maybe is None:
+            rows.append([f"[bold]{label}[/]", *[""] * (1 + len(RICH_METRICS) * (1 + show))])
+            continue
+        entry = maybe
+        row = [label, str(entry.runs)]
+        for metric, _, scale in RICH_METRICS:
+            ours = entry.values.get(metric)
+            cell = "" if ours is None else compact(ours * scale)
+            theirs = entry.paper.get(metric) if entry.paper else None
+            if show and theirs is not None:
+                cell += f"\n[dim]({compact(theirs * scale)})[/]"
+            row.append(cell)
+            if show:
+                ratio = entry.ratio(metric)
+                row.append("" if ratio is None else compact(ratio))
+        rows.append(row)
+    headers = ["experiment", "n"]
+    for _, header, _ in RICH_METRICS:
+        headers.append(f"{header}\n(paper)" if show else header)
+        if show:
+            headers.append("ours/\npaper")
+    for i, header in enumerate(headers):
+        if i == 0:
+            table.add_column(header, overflow="fold", ratio=1)
+            continue
+        widest = max([len(line) for r in rows for line in _plain(r[i]).splitlines()]
+                     + [len(line) for line in header.splitlines()])
+        table.add_column(header, justify="right", no_wrap=True, min_width=widest)
+    for row in rows:
+        table.add_row(*row)
     return table
+
+
+def _plain(cell: str) -> str:
+    from rich.text import Text
+
+    return Text.from_markup(cell).plain
 
 
 def render(entries: Sequence[Entry], fmt: str, with_paper: bool) -> str:
