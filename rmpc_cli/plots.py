@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib as mpl
 
@@ -50,18 +51,89 @@ def _draw_reference(ax: Axes, drawing: Drawing) -> None:
                 label="cones" if i == 0 else None)
 
 
+#: exaggerations of the y axis :func:`_plane` may choose (1: true shape)
+Y_SCALES = (1, 2, 5, 10, 20, 50)
+
+
+def y_exaggeration(x_span: float, y_span: float) -> int:
+    """How much to stretch y in an x-y plot so a flat path (a lane change) shows its shape.
+
+    The largest of :data:`Y_SCALES` at most ``0.3 * x_span / y_span`` (spans in m): 1 for a
+    path as wide as long (a track, a circle), 5 for the 145 m x 5 m double lane change.
+    """
+    if not (y_span > 0 and x_span > 0):
+        return Y_SCALES[-1] if x_span > 0 else 1
+    target = 0.3 * x_span / y_span
+    return max([s for s in Y_SCALES if s <= target], default=1)
+
+
+def _plane(ax: Axes, xy: Sequence[np.ndarray], title: str) -> None:
+    """Label an x-y axes and fix its aspect: true shape, or y stretched and said so."""
+    pts = np.vstack([np.asarray(p, dtype=float).reshape(-1, 2) for p in xy])
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    spans = np.ptp(pts, axis=0) if len(pts) else np.zeros(2)
+    scale = y_exaggeration(float(spans[0]), float(spans[1]))
+    ylabel = "y [m]" if scale == 1 else f"y [m] (y axis exaggerated {scale}x)"
+    ax.set(xlabel="x [m]", ylabel=ylabel, title=title)
+    ax.set_aspect(scale, adjustable="datalim")
+
+
+def _overlap_style(i: int, n: int) -> dict[str, Any]:
+    """Line width and dashes of run ``i`` of ``n``: runs that coincide stay visible (wide
+    solid under narrower dashed lines)."""
+    if n == 1:
+        return {"lw": 1.4, "ls": "-"}
+    return {"lw": max(3.0 - 0.6 * i, 1.0), "ls": ("-", "--", "-.", ":")[i % 4]}
+
+
+def _lane_panel(ax: Axes, runs: Sequence[tuple[str, str, Run]]) -> None:
+    """Cross-track error against arc length, with the lane bounds of the report."""
+    from rmpc_cli.findings import LANE_MARGIN_M, LANE_WIDTH_M, VEHICLE_WIDTH_M
+
+    worst = 0.0
+    for i, (label, color, run) in enumerate(runs):
+        err = run.column("error")
+        ax.plot(run.column("progress"), err, color=color, label=label,
+                **_overlap_style(i, len(runs)))
+        worst = max(worst, float(np.nanmax(np.abs(err))) if err.size else 0.0)
+    for sign in (1.0, -1.0):
+        ax.axhline(sign * LANE_MARGIN_M, color="0.45", ls="-", lw=0.9,
+                   label=(f"lane: ±{LANE_MARGIN_M:.2f} m ({LANE_WIDTH_M:g} m lane, "
+                          f"{VEHICLE_WIDTH_M:g} m car)") if sign > 0 else None)
+    ax.axhline(0.0, color="k", lw=0.6)
+    limit = 4.0 * LANE_MARGIN_M
+    ylabel = "cross-track error [m]"
+    if worst > limit:
+        ax.set_ylim(-limit, limit)
+        ylabel += f"\n(clipped at ±{limit:.1f})"
+    ax.set(xlabel="arc length s along the path [m]", ylabel=ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+
+
 def path_tracking(runs: Sequence[Run], drawing: Drawing, title: str | None = None) -> Figure:
-    """x-y plane: the reference (and cones) with every run's path (Figs. 8a-8d, 9)."""
-    fig = Figure(figsize=(9, 6), layout="constrained")
-    ax = fig.add_subplot()
-    _draw_reference(ax, drawing)
+    """x-y plane (Figs. 8a-8d, 9) over the cross-track error against arc length.
+
+    The top panel draws the reference (and cones) with every run's path, at true shape or
+    with the y axis stretched by a stated factor (:func:`y_exaggeration`) so that a lane
+    change is visible; the bottom panel shows how far each run is from the path along it,
+    with the lane bounds (``findings.LANE_MARGIN_M``).
+    """
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    top, bottom = fig.subplots(2, 1, height_ratios=(2.2, 1))
+    _draw_reference(top, drawing)
+    lines = []
     for i, run in enumerate(runs):
         label = run.spec["controller"]["model"] if len(runs) > 1 else "vehicle"
-        ax.plot(run.column("x"), run.column("y"), color=f"C{i}", lw=1.4, label=label)
-    ax.set(xlabel="x [m]", ylabel="y [m]", title=title or _title(runs[0]))
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best")
+        style = _overlap_style(i, len(runs))
+        top.plot(run.column("x"), run.column("y"), color=f"C{i}", label=label, **style)
+        lines.append((label, f"C{i}", run))
+    _plane(top, [drawing.line, *drawing.cones,
+                 *(np.column_stack([r.column("x"), r.column("y")]) for r in runs)],
+           title or _title(runs[0]))
+    top.grid(alpha=0.3)
+    top.legend(loc="best")
+    _lane_panel(bottom, lines)
     return fig
 
 
@@ -163,8 +235,8 @@ def sweep_overlay(runs: Sequence[tuple[str, Run]], drawing: Drawing | None = Non
     if drawing is None:
         ax.set(xlabel="t [s]", ylabel="y [m]", title=title)
     else:
-        ax.set(xlabel="x [m]", ylabel="y [m]", title=title)
-        ax.set_aspect("equal", adjustable="datalim")
+        _plane(ax, [drawing.line, *drawing.cones,
+                    *(np.column_stack([r.column("x"), r.column("y")]) for _, r in runs)], title)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize="small", ncol=2 if len(runs) > 8 else 1)
     return fig
