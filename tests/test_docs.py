@@ -1,0 +1,48 @@
+"""The repository's own design notes (docs/): links from code and docs resolve, every page is
+indexed."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+REPO = Path(__file__).parent.parent
+DOCS = REPO / "docs"
+CODE_DIRS = ("rmpc_cli", "tests", "benchmarks", "experiments")
+#: a docs page as code cites it: ``docs/model.md`` (optionally followed by ", section 5")
+DOC_LINK = re.compile(r"docs/([A-Za-z0-9_\-]+\.md)")
+#: a relative link inside a docs page: ``[text](model.md)``
+MD_LINK = re.compile(r"\]\(([A-Za-z0-9_\-]+\.md)(?:#[^)]*)?\)")
+
+
+def _code_files() -> list[Path]:
+    files: list[Path] = []
+    for name in CODE_DIRS:
+        files += [p for p in (REPO / name).rglob("*")
+                  if p.suffix in (".py", ".yaml", ".yml") and p.is_file()]
+    return files
+
+
+def test_every_docs_page_cited_in_code_exists() -> None:
+    cited: dict[str, list[str]] = {}
+    for path in _code_files():
+        for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for page in DOC_LINK.findall(line):
+                cited.setdefault(page, []).append(f"{path.relative_to(REPO)}:{lineno}")
+    assert cited, "no code cites docs/ (the pointers are the point)"
+    missing = {page: where for page, where in cited.items() if not (DOCS / page).is_file()}
+    assert not missing, f"cited but absent from docs/: {missing}"
+
+
+def test_links_between_docs_pages_resolve_and_every_page_is_indexed() -> None:
+    index = (DOCS / "README.md").read_text(encoding="utf-8")
+    indexed = set(MD_LINK.findall(index))
+    for page in sorted(DOCS.glob("*.md")):
+        if page.name == "README.md":
+            continue
+        assert page.name in indexed, f"docs/{page.name} is not listed in docs/README.md"
+        for target in MD_LINK.findall(page.read_text(encoding="utf-8")):
+            assert (DOCS / target).is_file(), f"docs/{page.name} links to missing {target}"
+    for page in ("model.md", "controllers.md", "results.md", "references.md", "limits.md",
+                 "estimation.md", "nmpc.md", "robustness.md"):
+        assert page in indexed, page
