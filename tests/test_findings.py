@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import re
 from pathlib import Path
@@ -26,8 +27,8 @@ REPO = Path(__file__).parent.parent
 
 
 def test_lane_margin_is_half_lane_minus_half_car() -> None:
-    assert LANE_MARGIN_M == pytest.approx(3.5 / 2 - 1.8 / 2)
-    assert LANE_MARGIN_M == pytest.approx(0.85)
+    assert pytest.approx(3.5 / 2 - 1.8 / 2) == LANE_MARGIN_M
+    assert pytest.approx(0.85) == LANE_MARGIN_M
 
 
 def test_lane_exit_is_the_first_step_beyond_the_margin() -> None:
@@ -75,7 +76,7 @@ def test_track_segments_tile_the_track_and_match_its_geometry() -> None:
     path = track()
     segs = track_segments()
     assert segs[0].start == 0.0
-    assert all(a.end == b.start for a, b in zip(segs, segs[1:], strict=False))
+    assert all(a.end == b.start for a, b in itertools.pairwise(segs))
     assert segs[-1].end == pytest.approx(path.length, abs=1e-9)
     names = [seg.name for seg in segs]
     assert len(names) == 11
@@ -146,10 +147,12 @@ def test_report_says_where_each_controller_leaves_the_lane(
     result = runner.invoke(app, ["reproduce", "--workers", "1"])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "results" / "report" / "REPORT.md").read_text(encoding="utf-8")
-    assert "past the 120" not in text and "as the paper's do" not in text
+    assert "past the 120" not in text
+    assert "as the paper's do" not in text
     baseline = next((tmp_path / "results" / "table2_baseline").iterdir())
     s_exit = _first_exit(baseline)
-    assert s_exit is not None and 100.0 < s_exit < 177.9    # inside segment 4, the turn
+    assert s_exit is not None
+    assert 100.0 < s_exit < 177.9
     assert (f"- `baseline`: leaves the lane at s = {s_exit:.1f} m, in track segment 4 of 11 "
             "(left turn 120 deg, radius 30 m; s = 100.0–177.8 m).") in text
     velocity = next((tmp_path / "results" / "table2_velocity").iterdir())
@@ -176,7 +179,8 @@ def test_quick_report_says_never_where_nothing_leaves(
     result = runner.invoke(app, ["reproduce", "--quick", "--workers", "1"])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "results" / "report" / "REPORT.md").read_text(encoding="utf-8")
-    assert "past the 120" not in text and "lose the path" not in text
+    assert "past the 120" not in text
+    assert "lose the path" not in text
     assert "- `baseline`: never leaves the lane over the " in text
     assert "- `velocity`: never leaves the lane over the " in text
     assert "leaves the lane at" not in text

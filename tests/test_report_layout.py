@@ -54,7 +54,8 @@ def test_rich_table_fits_80_columns_without_truncation() -> None:
                                 "2.723", "0.1"]
     paper_line = lines[lines.index(baseline) + 1]
     assert paper_line.split() == ["(169.4)", "(0.545)", "(27.23)"]   # the paper's, in ms
-    assert "ours/" in text and "(paper)" in text
+    assert "ours/" in text
+    assert "(paper)" in text
 
 
 def test_rich_table_has_no_paper_columns_when_no_row_has_paper_values() -> None:
