@@ -141,8 +141,15 @@ def decrease_verdict(points: Sequence[tuple[float, float]], name: str, metric: s
             runs[-1] = (word, i + 1)
         else:
             runs.append((word, i + 1))
-    parts = [f"{runs[0][0]} from {at(0)} to {at(runs[0][1])}"]
-    parts += [f"then {word} to {at(end)}" for word, end in runs[1:]]
+    first, first_end = runs[0]
+    if first == "stays flat":
+        parts = [f"stays at {pts[0][1]:.4g} from {name}={pts[0][0]:g} to "
+                 f"{name}={pts[first_end][0]:g}"]
+    else:
+        parts = [f"{first} from {at(0)} to {at(first_end)}"]
+    for word, end in runs[1:]:
+        parts.append(f"then stays at {pts[end][1]:.4g} up to {name}={pts[end][0]:g}"
+                     if word == "stays flat" else f"then {word} to {at(end)}")
     story = ", ".join(parts)
     if all(word == "decreases" for word in words):
         verdict = "reproduced"

@@ -166,9 +166,10 @@ def measured_text(pl: Plan, by_name: dict[str, Plan], entries: Sequence[Entry]) 
     if other is not None and other.rows:
         ours, theirs = row.get("rms_error_m"), other.rows[0].get("rms_error_m")
         if isinstance(ours, int | float) and isinstance(theirs, int | float) and theirs:
+            verdict = "lower" if ours < theirs else "not lower"
             text += (f"; RMS error {ours:.4g} m vs {theirs:.4g} m for {other.name} "
-                     f"({ours / theirs:.2f}x; compare RMS, not SSD: SSD sums over steps and "
-                     "Ts differs)")
+                     f"({ours / theirs:.2f}x, {verdict}; compare RMS, not SSD: SSD sums over "
+                     "steps and Ts differs)")
     for entry in entries:
         if entry.experiment == pl.name and entry.paper is not None:
             ratio = entry.ratio("ssd_m2")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import json
 import math
 import re
 from pathlib import Path
@@ -108,6 +109,12 @@ def test_the_alpha_verdict_reads_the_sweep() -> None:
         "partly: SSD increases from 0.3 at alpha=0.5 to 0.40701 at alpha=1, then decreases to "
         "0.40699 at alpha=2")
     assert decrease_verdict([(1.0, math.nan), (2.0, 1.0)], "alpha", "SSD") is None
+    # equal neighbours: flat, which is not a decrease
+    assert decrease_verdict([(1.0, 2.0), (2.0, 2.0), (3.0, 1.0)], "alpha", "SSD") == (
+        "partly: SSD stays at 2 from alpha=1 to alpha=2, then decreases to 1 at alpha=3")
+    assert decrease_verdict([(1.0, 1.0), (2.0, 2.0), (3.0, 2.0)], "alpha", "SSD") == (
+        "not reproduced: SSD increases from 1 at alpha=1 to 2 at alpha=2, then stays at 2 up "
+        "to alpha=3")
 
 
 TABLE2 = (REPO / "experiments" / "paper" / "table2_{}.yaml")
@@ -129,6 +136,9 @@ def _paper_folder(tmp_path: Path, duration: float) -> None:
         (paper / f"table2_{model}.yaml").write_text(
             text + f"simulation:\n  duration: {duration}\n", encoding="utf-8")
     (paper / "fig2_step_alpha.yaml").write_text(FIG2, encoding="utf-8")
+    for name in ("fig4_sine_noise_original", "fig4_sine_noise_revised"):
+        text = TABLE2.parent.joinpath(f"{name}.yaml").read_text(encoding="utf-8")
+        (paper / f"{name}.yaml").write_text(text, encoding="utf-8")
 
 
 def _first_exit(folder: Path) -> float | None:
@@ -169,6 +179,14 @@ def test_report_says_where_each_controller_leaves_the_lane(
     assert f'Read as "SSD decreases as alpha increases" (the paper states no metric): ' \
            f"{expected}." in text
     assert "Table 2 (baseline, on the paper's own path)" in text
+    # Fig. 4: the revised controller's RMS error against the original's, with the verdict
+    rms = {name: json.loads(next((tmp_path / "results" / name).iterdir())
+                            .joinpath("metrics.json").read_text(encoding="utf-8"))["rms_error_m"]
+           for name in ("fig4_sine_noise_original", "fig4_sine_noise_revised")}
+    ours, theirs = rms["fig4_sine_noise_revised"], rms["fig4_sine_noise_original"]
+    verdict = "lower" if ours < theirs else "not lower"
+    assert (f"RMS error {ours:.4g} m vs {theirs:.4g} m for fig4_sine_noise_original "
+            f"({ours / theirs:.2f}x, {verdict};") in text
     assert "SSD ours (on `track`) / paper (on its own path)" in text
 
 
