@@ -1,4 +1,4 @@
-# Offset-free check (SPEC.md section 3): 40 m circle, Ts 0.05, plant l_r 20 % short.
+# Offset-free check (docs/controllers.md, section 5): 40 m circle, Ts 0.05, plant l_r 20 % short.
 # The velocity form removes the steady cross-track error; compare with --set controller.model=position.
 name: circle_mismatch
 description: "40 m circle with plant lr_scale 0.8: steady cross-track error"

@@ -1,4 +1,4 @@
-"""Run metrics (SPEC.md section 6), computed from a :class:`Run` alone."""
+"""Run metrics (docs/results.md, section 3), computed from a :class:`Run` alone."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ METRIC_KEYS = (
 
 
 def compute_metrics(run: Run) -> dict[str, Any]:
-    """Every metric of SPEC.md section 6 plus run facts (status, solver).
+    """Every metric of docs/results.md, section 3, plus run facts (status, solver).
 
     Tracking metrics use the logged ``error`` (true plant position). The steering rate
     counts the first step from ``plant.initial.delta``. Step timings are over steps 1..

@@ -1,4 +1,4 @@
-"""Tables like the paper's Table 2, from run folders on disk (SPEC.md sections 8 and 10).
+"""Tables like the paper's Table 2, from run folders on disk (docs/results.md, section 6).
 
 One row per *entry*: a controller of an experiment (runs of one experiment grouped by
 ``controller.model``), or, for an experiment folder holding a ``summary.csv`` (a sweep), one
@@ -6,7 +6,7 @@ value of the swept parameter(s); an entry of several runs shows their mean and t
 A sweep's folder is reported from the runs its ``summary.csv`` lists (older folders of other
 grids beside them are left out).
 
-The paper's Table 2 numbers (SPEC.md section 8) are added beside the entries of experiments
+The paper's Table 2 numbers (as printed) are added beside the entries of experiments
 named ``table2_*`` (matched by ``controller.model``), with our/paper ratios. ``paper=None``
 (the CLI default) turns those columns on when the results include a paper experiment: a name
 starting with ``table2_`` or equal to the name of a spec in ``experiments/paper`` (shipped as
@@ -31,7 +31,7 @@ from rich.markup import escape as escape_markup
 from rmpc_cli.errors import UserError
 from rmpc_cli.results import METRICS_FILE, SPEC_FILE, find_runs
 
-#: the paper's Table 2 (SPEC.md section 8): model -> (SSD m^2, time/iteration s, total s)
+#: the paper's Table 2 as printed: model -> (SSD m^2, time/iteration s, total s)
 PAPER_TABLE2: dict[str, dict[str, float]] = {
     "baseline": {"ssd_m2": 169.3724, "time_per_iteration_s": 0.000545, "total_time_s": 27.233},
     "position": {"ssd_m2": 2330.0, "time_per_iteration_s": 0.001285,

@@ -1,4 +1,4 @@
-"""The results contract on disk (SPEC.md section 7): writing and reading run folders.
+"""The results contract on disk (docs/results.md, section 1): writing and reading run folders.
 
 ``results/<name>/<run id>/`` holds ``spec.yaml`` (resolved), ``trajectory.csv`` (full
 precision), ``metrics.json`` and ``figures/``. Every file is written to a temporary name

@@ -9,7 +9,7 @@ import numpy as np
 
 from rmpc_cli.plant import FloatArray
 
-#: trajectory.csv columns, in order (SPEC.md section 7 requires the first twelve).
+#: trajectory.csv columns, in order (docs/results.md, section 2: the first twelve are fixed).
 COLUMNS = (
     "step", "t", "x", "y", "psi", "beta", "delta", "y_ref", "y_meas", "error",
     "solve_time_s", "status", "x_ref", "x_meas", "psi_meas", "beta_cmd", "iterations",

@@ -1,4 +1,4 @@
-"""The experiment spec (SPEC.md section 9): validated pydantic models, loading and overrides.
+"""The experiment spec (README, "The experiment spec"): pydantic models, loading, overrides.
 
 Every key has a default except ``name``, ``controller.model`` and ``reference.shape``. Keys
 are forbidden unless declared (a misspelled key fails with a suggestion). :func:`load_spec`

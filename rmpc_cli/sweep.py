@@ -1,4 +1,4 @@
-"""Parameter sweeps (SPEC.md sections 5, 7 and 10): grid expansion, execution, summary.csv.
+"""Parameter sweeps (docs/results.md, section 4): grid expansion, execution, summary.csv.
 
 A sweep is a grid of points: every point is the base spec with some dotted keys set. Every
 point is validated and resolved before anything runs (a bad value: :class:`SpecError`,
@@ -48,7 +48,7 @@ from rmpc_cli.spec import (
     validate_data,
 )
 
-#: sweep parameter aliases (SPEC.md section 9)
+#: sweep parameter aliases (README, "Sweeps")
 ALIASES = {
     "alpha": "controller.alpha",
     "horizon": "controller.horizon",

@@ -1,4 +1,5 @@
-"""Measurement disturbances (SPEC.md section 5): noise and offset on what the controller sees.
+"""Measurement disturbances (docs/model.md, section 6): noise and offset on what the controller
+sees.
 
 Unit checks of :class:`MeasurementNoise`, then closed-loop checks: with a controller whose
 input does not depend on the measurement, the true trajectory must not change at all when

@@ -46,3 +46,15 @@ def test_links_between_docs_pages_resolve_and_every_page_is_indexed() -> None:
     for page in ("model.md", "controllers.md", "results.md", "references.md", "limits.md",
                  "estimation.md", "nmpc.md", "robustness.md"):
         assert page in indexed, page
+
+
+#: the two design files that live outside the repository (built so this file never matches)
+OUTSIDE = ("SPEC" + ".md", "ARCHITECTURE" + ".md", "SPEC" + " section")
+
+
+def test_no_code_cites_files_outside_the_repository() -> None:
+    found = [f"{path.relative_to(REPO)}:{lineno}: {line.strip()}"
+             for path in _code_files()
+             for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+             if any(name in line for name in OUTSIDE)]
+    assert not found, "cite docs/<page>.md instead:\n" + "\n".join(found)

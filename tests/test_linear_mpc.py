@@ -108,7 +108,8 @@ def paper_like_sequence(p: int, ts: float) -> list[QPData]:
 
 
 def test_warm_and_cold_starts_agree_at_and_away_from_zero_entries() -> None:
-    """The CVXPY + OSQP zero-pattern pitfall (ARCHITECTURE.md): warm == cold == Clarabel."""
+    """The CVXPY + OSQP zero-pattern pitfall (docs/controllers.md, section 6): warm == cold ==
+    Clarabel."""
     ts, p, m = 0.05, 20, 5
     lim = Limits.from_vehicle(BIKE, 0.61, 0.5, ts)
     st = structure(p, m, 10.0, 1.0, 0.0, 0.1, lim)
@@ -150,7 +151,7 @@ def test_aggressive_alpha_rises_faster_where_rate_limit_does_not_bind() -> None:
 
     assert rise_time(hi.run.column("y")) < rise_time(lo.run.column("y")) - 0.15
     assert hi.metrics["ssd_m2"] < lo.metrics["ssd_m2"]
-    # SPEC.md section 3: SSD 0.54 at alpha 0.02 (1 m step, Table 1 settings)
+    # measured: SSD 0.54 at alpha 0.02 (1 m step, Table 1 settings; README, "What we find")
     assert lo.metrics["ssd_m2"] == pytest.approx(0.54, abs=0.01)
 
 

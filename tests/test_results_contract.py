@@ -1,4 +1,5 @@
-"""The results contract on disk (SPEC.md sections 2, 6 and 7), checked as an outsider would.
+"""The results contract on disk (docs/results.md; limits: docs/model.md, section 5), checked as
+an outsider would.
 
 Each case is run once with ``rmpc run``; the checks then use only the files of the run folder
 and code written here: an independent kinematic-bicycle integrator, the metric formulas of

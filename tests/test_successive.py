@@ -27,7 +27,7 @@ def steady_error(model: str, **controller: object) -> float:
 def test_velocity_form_is_offset_free_under_model_mismatch() -> None:
     velocity = abs(steady_error("velocity"))
     position = abs(steady_error("position"))
-    assert velocity < 1e-3  # SPEC.md section 3: below 1 mm
+    assert velocity < 1e-3  # offset-free (docs/controllers.md, section 5): below 1 mm
     assert 1.2e-3 < position < 2.5e-3  # the position form keeps about 1.5-2 mm
     assert velocity < position / 3
 

@@ -55,7 +55,7 @@ class CostWeights:
 def scale_weights(
     output: float, heading: float, inp: float, rate: float, alpha: float, rule: str
 ) -> CostWeights:
-    """Apply the alpha rule of SPEC.md section 3.
+    """Apply the alpha rule (docs/controllers.md, section 2).
 
     ``aggressive``: W_y*alpha, W_u/alpha, W_du/alpha (larger alpha is more aggressive).
     ``paper``: eqs. 13-15 literally, W_y*alpha, W_u/alpha, W_du*alpha (with W_u = 0 this
@@ -69,7 +69,7 @@ def scale_weights(
 
 @dataclass(frozen=True)
 class Limits:
-    """Input limits on the slip angle, derived from the steering limits (SPEC.md section 2).
+    """Input limits on the slip angle, from the steering limits (docs/model.md, section 5).
 
     Attributes
     ----------

@@ -20,7 +20,7 @@ import numpy as np
 from rmpc_cli.plant import FloatArray
 
 #: OSQP at CVXPY's default tolerances stops at max_iter on a large share of this badly scaled
-#: QP and returns inaccurate moves (SPEC.md section 1): these settings match Clarabel.
+#: QP and returns inaccurate moves (docs/controllers.md, section 6): these match Clarabel.
 #: (Measured here: 1e-9 makes OSQP stall at max_iter on a quarter of the steps.)
 OSQP_SETTINGS: dict[str, Any] = {
     "eps_abs": 1e-8,

@@ -36,7 +36,7 @@ class Window:
 
 @dataclass(frozen=True)
 class ErrorSample:
-    """Tracking error of the TRUE plant position at one step (SPEC.md section 6).
+    """Tracking error of the TRUE plant position at one step (docs/results.md, section 2).
 
     ``error`` (m) is ``y - y_ref(t)`` for a signal, the signed cross-track distance (positive
     to the left of the path) for a path; ``x_ref, y_ref`` (m) the reference point it is

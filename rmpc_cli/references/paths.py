@@ -1,4 +1,4 @@
-"""Path references: planar curves parameterized by arc length (SPEC.md section 4).
+"""Path references: planar curves parameterized by arc length.
 
 A :class:`Path` is stored as dense samples at a uniform arc-length spacing ``ds`` (m): positions,
 continuous (unwrapped) headings and curvatures. Between samples it is a cubic Hermite curve
@@ -749,7 +749,7 @@ class PathTracker:
         return plan
 
     def window(self, t: float, measured: FloatArray, ts: float, horizon: int) -> Window:
-        """Reference window for prediction steps 1..``horizon`` (SPEC.md section 4).
+        """Reference window for prediction steps 1..``horizon`` (docs/controllers.md, section 1).
 
         Starts at the path point s* nearest the MEASURED position (m) ``measured[:2]``; the
         points are at ``s* + i V ts``; headings (rad) are unwrapped near ``measured[2]``.
