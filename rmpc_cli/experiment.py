@@ -7,7 +7,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rmpc_cli.disturbances import CHANNELS
 from rmpc_cli.errors import UserError
+from rmpc_cli.loop.factories import measurement_std
 from rmpc_cli.metrics import compute_metrics
 from rmpc_cli.references import build_reference
 from rmpc_cli.references.base import Reference
@@ -18,6 +20,7 @@ from rmpc_cli.spec import (
     DEFAULT_DURATION_S,
     ExperimentSpec,
     InitialState,
+    MeasurementStd,
     Simulation,
     WaypointsRef,
     spec_to_data,
@@ -44,7 +47,8 @@ class Resolved:
 
 
 def resolve(spec: ExperimentSpec, base_dir: Path) -> Resolved:
-    """Fill the defaults that depend on the reference: a path's start pose and duration.
+    """Fill the defaults that depend on the reference (a path's start pose and duration) and
+    on the disturbance (a Kalman filter's measurement std).
 
     Raises :class:`~rmpc_cli.errors.UserError` if the reference cannot be built (e.g. a
     missing waypoints file).
@@ -60,8 +64,12 @@ def resolve(spec: ExperimentSpec, base_dir: Path) -> Resolved:
         speed = spec.vehicle.speed * spec.plant.speed_scale
         duration = reference.default_duration(speed) or DEFAULT_DURATION_S
         sim = Simulation(duration=duration)
-    return Resolved(spec.model_copy(update={"plant": plant, "simulation": sim}), reference,
-                    base_dir)
+    est = spec.estimator
+    if est.type != "none":  # the filter's measurement std, each output's default filled in
+        std = dict(zip(CHANNELS, measurement_std(spec), strict=True))
+        est = est.model_copy(update={"measurement_std": MeasurementStd(**std)})
+    update = {"plant": plant, "simulation": sim, "estimator": est}
+    return Resolved(spec.model_copy(update=update), reference, base_dir)
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rmpc_cli.run import COLUMNS, INT_COLUMNS, STR_COLUMNS, Run
+from rmpc_cli.run import (
+    INT_COLUMNS,
+    OPTIONAL_COLUMNS,
+    STR_COLUMNS,
+    TRAJECTORY_COLUMNS,
+    Run,
+)
 from rmpc_cli.spec import dump_yaml
 
 SPEC_FILE = "spec.yaml"
@@ -71,6 +77,8 @@ def _cells(name: str, values: Any) -> list[str]:
         return list(map(str, items))
     if name in INT_COLUMNS:
         return list(map(str, map(int, items)))
+    if name in OPTIONAL_COLUMNS:
+        return ["" if math.isnan(v) else repr(v) for v in map(float, items)]
     return list(map(repr, map(float, items)))
 
 
@@ -78,9 +86,10 @@ def trajectory_csv(run: Run) -> str:
     """``trajectory.csv`` text: a header, then one row per step, floats as ``repr``."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(COLUMNS)
+    names = [name for name in TRAJECTORY_COLUMNS if name in run.data]
+    writer.writerow(names)
     steps = run.steps
-    writer.writerows(zip(*(_cells(name, run.data[name])[:steps] for name in COLUMNS),
+    writer.writerows(zip(*(_cells(name, run.data[name])[:steps] for name in names),
                          strict=True))
     return buf.getvalue()
 
@@ -144,7 +153,7 @@ def read_trajectory(path: Path) -> dict[str, Any]:
     """Columns of a ``trajectory.csv`` (floats exact, ints, status strings)."""
     with path.open(encoding="utf-8", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    header = list(rows[0].keys()) if rows else list(COLUMNS)
+    header = list(rows[0].keys()) if rows else list(TRAJECTORY_COLUMNS)
     data: dict[str, Any] = {}
     for name in header:
         values = [row[name] for row in rows]
@@ -152,6 +161,8 @@ def read_trajectory(path: Path) -> dict[str, Any]:
             data[name] = values
         elif name in INT_COLUMNS:
             data[name] = np.asarray([int(v) for v in values], dtype=np.int64)
+        elif name in OPTIONAL_COLUMNS:
+            data[name] = np.asarray([float(v) if v else math.nan for v in values], dtype=float)
         else:
             data[name] = np.asarray([float(v) for v in values], dtype=float)
     return data

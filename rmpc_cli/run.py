@@ -9,14 +9,23 @@ import numpy as np
 
 from rmpc_cli.plant import FloatArray
 
-#: trajectory.csv columns, in order (SPEC.md section 7 requires the first twelve).
+#: The first trajectory.csv columns, in order (the results contract requires the first twelve).
 COLUMNS = (
     "step", "t", "x", "y", "psi", "beta", "delta", "y_ref", "y_meas", "error",
     "solve_time_s", "status", "x_ref", "x_meas", "psi_meas", "beta_cmd", "iterations",
     "progress",
 )
+#: Columns of the process disturbance and the state estimate (docs/estimation.md), after
+#: :data:`COLUMNS`: ``slip_disturbance`` (rad, 0 without one), the estimate the controller
+#: planned from (``x_est``, ``y_est`` m, ``psi_est`` rad; the measurement without an
+#: estimator) and ``d_est`` (rad, the bias estimate; NaN, written empty, without one).
+ESTIMATION_COLUMNS = ("slip_disturbance", "x_est", "y_est", "psi_est", "d_est")
+#: Every trajectory.csv column, in order.
+TRAJECTORY_COLUMNS = COLUMNS + ESTIMATION_COLUMNS
 INT_COLUMNS = ("step", "iterations")
 STR_COLUMNS = ("status",)
+#: Float columns whose NaN means "not applicable" and is written as an empty cell.
+OPTIONAL_COLUMNS = ("d_est",)
 
 
 @dataclass(frozen=True)
@@ -26,7 +35,7 @@ class Run:
     Attributes
     ----------
     data : dict
-        Column name -> array of length ``steps`` (see :data:`COLUMNS`): positions in m,
+        Column name -> array of length ``steps`` (see :data:`TRAJECTORY_COLUMNS`): positions in m,
         angles in rad, times in s; ``status`` holds strings, ``step``/``iterations`` ints.
     spec : dict
         The fully resolved spec (plain data), as written to ``spec.yaml``.
@@ -49,4 +58,4 @@ class Run:
 
     def to_frame(self) -> dict[str, Any]:
         """The columns as a plain dict (e.g. ``pandas.DataFrame(run.to_frame())``)."""
-        return {name: self.data[name] for name in COLUMNS if name in self.data}
+        return {name: self.data[name] for name in TRAJECTORY_COLUMNS if name in self.data}

@@ -222,7 +222,7 @@ NoiseChannel = Literal["x", "y", "psi"]
 
 
 class Disturbance(_Block):
-    """Measurement disturbances (applied to what the controller sees, never to the plant)."""
+    """Disturbances: on the measurements the controller sees, and on the plant's slip angle."""
 
     output_noise_std: NonNegative = Field(0.0, description="Gaussian noise std (paper 0.05)")
     output_offset: Finite = Field(0.0, description="constant bias on the measured y [m]")
@@ -231,6 +231,12 @@ class Disturbance(_Block):
         description="measured outputs with noise: x, y, psi"
     )
     seed: Annotated[int, NotBool, Field(ge=0)] = Field(0, description="numpy Generator seed")
+    slip_offset: Finite = Field(
+        0.0, description="process: constant bias on the plant's slip angle [rad]"
+    )
+    slip_noise_std: NonNegative = Field(
+        0.0, description="process: Gaussian std on the plant's slip angle, each step [rad]"
+    )
 
     @field_validator("noise_on")
     @classmethod
@@ -238,6 +244,58 @@ class Disturbance(_Block):
         if len(set(value)) != len(value):
             raise ValueError(f"repeated output in {value}")
         return value
+
+
+#: The estimator's disturbance models each controller's prediction can take (the bias enters
+#: the controller's model: docs/estimation.md). ``nmpc`` takes none until it is wired in.
+DISTURBANCE_MODELS: dict[str, tuple[str, ...]] = {
+    "baseline": ("none", "input", "output"),
+    "weight_tuning": ("none", "input", "output"),
+    "position": ("none", "input", "output"),
+    "velocity": ("none", "input", "output"),
+    "nmpc": ("none",),
+}
+
+
+class MeasurementStd(_Block):
+    """Measurement noise std the filter assumes, per output; unset: resolved per run."""
+
+    x: Positive | None = Field(None, description="[m]; default: noise std if noisy, else 1e-3")
+    y: Positive | None = Field(None, description="[m]; default: noise std if noisy, else 1e-3")
+    psi: Positive | None = Field(
+        None, description="[rad]; default: noise std if noisy, else 1e-3"
+    )
+
+
+class ProcessStd(_Block):
+    """Process noise std per step the filter assumes (random walks on the states)."""
+
+    x: Positive = Field(0.003, description="[m per step]")
+    y: Positive = Field(0.003, description="[m per step]")
+    psi: Positive = Field(0.002, description="[rad per step]")
+    disturbance: Positive = Field(0.002, description="bias random walk [rad per step]")
+
+
+class Estimator(_Block):
+    """State estimation between the sensor and the controller (docs/estimation.md)."""
+
+    type: Literal["none", "kalman"] = Field("none", description="none | kalman")
+    disturbance_model: Literal["none", "input", "output"] = Field(
+        "none", description="none | input (slip-angle bias) | output (measured-heading bias)"
+    )
+    measurement_std: MeasurementStd = Field(
+        default_factory=MeasurementStd  # type: ignore[arg-type]
+    )
+    process_std: ProcessStd = Field(default_factory=ProcessStd)  # type: ignore[arg-type]
+
+    @model_validator(mode="after")
+    def _needs_kalman(self) -> Estimator:
+        if self.type == "none" and self.disturbance_model != "none":
+            raise ValueError(
+                f"{FIELD_TAG}disturbance_model: disturbance_model"
+                f" {self.disturbance_model!r} needs type: kalman (got type: none)"
+            )
+        return self
 
 
 class Simulation(_Block):
@@ -258,6 +316,7 @@ class ExperimentSpec(_Block):
     controller: Controller
     reference: ReferenceSpec
     disturbance: Disturbance = Field(default_factory=Disturbance)  # type: ignore[arg-type]
+    estimator: Estimator = Field(default_factory=Estimator)  # type: ignore[arg-type]
     simulation: Simulation = Field(default_factory=Simulation)  # type: ignore[arg-type]
     sweep: dict[str, list[Any]] = Field(default_factory=dict)
 
@@ -277,6 +336,17 @@ class ExperimentSpec(_Block):
             if not values:
                 raise ValueError(f"sweep.{key} has no values")
         return value
+
+    @model_validator(mode="after")
+    def _estimator_fits(self) -> ExperimentSpec:
+        chosen = self.estimator.disturbance_model
+        usable = DISTURBANCE_MODELS.get(self.controller.model, ("none",))
+        if chosen not in usable:
+            raise ValueError(
+                f"{FIELD_TAG}estimator.disturbance_model: {chosen!r} is not available for"
+                f" controller {self.controller.model!r} (choose: {', '.join(usable)})"
+            )
+        return self
 
     @property
     def is_path(self) -> bool:
@@ -431,7 +501,7 @@ def _format_errors(
                 msg = msg[len("Value error, "):]
             if msg.startswith(FIELD_TAG):
                 field, _, msg = msg[len(FIELD_TAG):].partition(": ")
-                loc = (*loc, field)
+                loc = (*loc, *field.split("."))
                 key = ".".join(str(p) for p in loc)
                 line = lines.get(tuple(str(p) for p in loc)) or line
                 where = f"{source}:{line}" if line else source

@@ -293,6 +293,7 @@ def test_spec_yaml_is_fully_resolved(case: RunFiles) -> None:
     assert set(s["plant"]["initial"]) == {"x", "y", "psi", "delta"}
     assert set(s["controller"]) == {"model", "ts", "horizon", "control_horizon", "weights",
                                     "alpha", "alpha_rule", "linearize", "solver"}
-    assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed"}
+    assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed",
+                                     "slip_offset", "slip_noise_std"}
     assert isinstance(s["simulation"]["duration"], float)
     assert "preview" in s["reference"]

@@ -89,11 +89,14 @@ def test_shape_parameter_defaults(tmp_path: Path) -> None:
 def test_resolved_data_shows_every_key(tmp_path: Path) -> None:
     data = resolve(load_spec(write(tmp_path, MINIMAL)), tmp_path).data
     assert set(data) == {"name", "description", "vehicle", "plant", "controller", "reference",
-                         "disturbance", "simulation", "sweep"}
+                         "disturbance", "estimator", "simulation", "sweep"}
     assert set(data["plant"]["initial"]) == {"x", "y", "psi", "delta"}
     assert set(data["controller"]["weights"]) == {"output", "heading", "input", "input_rate"}
     assert data["simulation"]["duration"] == 20.0
-    assert set(data["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed"}
+    assert set(data["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed",
+                                        "slip_offset", "slip_noise_std"}
+    assert set(data["estimator"]) == {"type", "disturbance_model", "measurement_std",
+                                      "process_std"}
 
 
 def test_given_values_are_kept(tmp_path: Path) -> None:

@@ -117,6 +117,16 @@ class StepResult:
 class Controller(ABC):
     """The protocol the closed loop uses."""
 
+    #: estimated slip-angle bias (rad) added to the model's input in the prediction
+    slip_bias: float = 0.0
+    #: estimated bias (rad) of the measured heading, added to the predicted heading
+    heading_bias: float = 0.0
+
+    def set_bias(self, slip: float, heading: float) -> None:
+        """Take the estimator's disturbance estimates (rad) for the coming steps' predictions."""
+        self.slip_bias = float(slip)
+        self.heading_bias = float(heading)
+
     @abstractmethod
     def reset(self, state: FloatArray, beta: float) -> None:
         """Start a run at plant state (3,) with ``beta`` (rad) the last applied input."""
@@ -171,6 +181,7 @@ class HorizonController(Controller):
         self.u_prev = float(beta)
         self._plan = None
         self._plan_age = 0
+        self.slip_bias = self.heading_bias = 0.0
 
     def applied(self, beta: float) -> None:
         self.u_prev = float(beta)
@@ -178,7 +189,8 @@ class HorizonController(Controller):
     @abstractmethod
     def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
                                                           FloatArray, FloatArray]:
-        """Model sequence in the local frame (origin at the measured position).
+        """Model sequence in the local frame (origin at the measured position), with the
+        slip bias (:attr:`slip_bias`) added to the model's input.
 
         Returns ``A`` (p, n, n), ``B`` (p, n), ``c`` (p, n), ``z0`` (n,).
         """
@@ -199,9 +211,12 @@ class HorizonController(Controller):
         return rows, targets
 
     def qp_data(self, measured: FloatArray, window: Window) -> QPData:
-        """The step's generic problem data: :meth:`horizon_data` and :meth:`output_rows`."""
+        """The step's generic problem data: :meth:`horizon_data` and :meth:`output_rows`
+        (a heading bias moves the heading targets: predicted measured heading = psi + bias)."""
         a, b, c, z0 = self.horizon_data(measured)
         rows, targets = self.output_rows(measured, window)
+        if self.heading_bias:
+            targets[:, 1] -= self.heading_bias
         return QPData(a=a, b=b, c=c, z0=z0, rows=rows, targets=targets, u_prev=self.u_prev)
 
     def condensed_matrices(self, measured: FloatArray, window: Window,

@@ -200,11 +200,14 @@ class PositionKernel:
             self._fixed = (b, qd, qd + self._inputs)
 
     def trajectory_maps(self, psi0: float, u_nom: FloatArray, window: Window,
-                        measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+                        measured: FloatArray, slip_bias: float = 0.0,
+                        heading_bias: float = 0.0) -> tuple[FloatArray, FloatArray | None]:
         """Lateral and heading error maps (p, m + 1), linearized along the Euler
         re-simulation from the measured heading under the inputs ``u_nom`` (p,), rad.
 
         On the nominal trajectory ``psh_i = pt_i``, so ``phi_i = dw_i + sum_{j<i} b_j dw_j``.
+        With a slip bias ``d`` the model's input is ``u_i + d``: ``u_nom`` are then the
+        model's nominal inputs (plan + d) and ``dw_i = u_i + d - u_nom,i``.
 
         Parameters
         ----------
@@ -216,12 +219,19 @@ class PositionKernel:
             Reference over the horizon.
         measured : ndarray, shape (3,)
             Measured state (x, y, psi).
+        slip_bias : float
+            Estimated slip-angle bias ``d``, rad.
+        heading_bias : float
+            Estimated bias of the measured heading, rad (added to the predicted heading).
         """
         p = self.hz.p
         along = self._along
         trig = along.trig(u_nom, window.headings, psi0)
         inputs = self._inputs
-        inputs[:, 0] = -u_nom
+        if slip_bias:
+            np.subtract(slip_bias, u_nom, out=inputs[:, 0])
+        else:
+            inputs[:, 0] = -u_nom
         scaled = trig[4 * p: 5 * p, None] * inputs  # b_j dw_j / kr
         qd = np.dot(self._strict_kr, scaled)  # sum_{j<i} b_j dw_j
         lat = along.lateral(trig, qd, inputs, window, measured)
@@ -230,23 +240,30 @@ class PositionKernel:
         scaled *= self.kr
         qd += scaled
         nominal = psi0 + np.dot(self.hz.cum[1:], np.sin(u_nom)) * self.kr  # pt_1..pt_p
-        return lat, self._heading(qd, nominal, window.headings, psi0)
+        return lat, self._heading(qd, nominal, window.headings, psi0, heading_bias)
 
     def point_maps(self, psi0: float, u_lin: float, psi_lin: float, window: Window,
-                   measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+                   measured: FloatArray, slip_bias: float = 0.0,
+                   heading_bias: float = 0.0) -> tuple[FloatArray, FloatArray | None]:
         """Lateral and heading error maps (p, m + 1) of one model for the whole horizon,
         linearized at heading ``psi_lin`` and input ``u_lin`` (rad; with ``fixed_input``,
-        ``u_lin`` must be that input). Other parameters as :meth:`trajectory_maps`."""
+        ``u_lin`` must be that input). With a slip bias ``d`` the model's input is
+        ``u_i + d`` (``dw_i = u_i + d - u_lin``; without ``fixed_input`` pass the model's
+        input ``u_lin = u_prev + d``). Other parameters as :meth:`trajectory_maps`."""
         th = window.headings
         dh = (psi_lin + u_lin) - th
         rise = self.hz.steps * (self.kr * math.sin(u_lin))
+        shift: FloatArray | None = None
         if self._fixed is not None:
             b, qd, phi_fixed = self._fixed
             phi = phi_fixed.copy()
+            if slip_bias:  # dw's free column moves by d: qd's by b d i, phi's by d (1 + b i)
+                shift = (b * slip_bias) * self.hz.steps[:-1]
+                phi[:, 0] += shift + slip_bias
         else:
             b = self.kr * math.cos(u_lin)
             inputs = self._inputs
-            inputs[:, 0] = -u_lin
+            inputs[:, 0] = slip_bias - u_lin if slip_bias else -u_lin
             qd = np.dot(self._strict, inputs)
             qd *= b
             phi = qd + inputs
@@ -260,7 +277,9 @@ class PositionKernel:
         if self.head_scale <= 0:
             return lat, None
         head = qd + b * self._inputs
-        return lat, self._heading(head, rise[1:] + psi0, th, psi0)
+        if shift is not None:  # fixed model with a slip bias: b d (i + 1)
+            head[:, 0] += shift + b * slip_bias
+        return lat, self._heading(head, rise[1:] + psi0, th, psi0, heading_bias)
 
     def _offset(self, window: Window, measured: FloatArray) -> FloatArray:
         off, _, _ = normal_offset(window, measured)
@@ -268,9 +287,11 @@ class PositionKernel:
         return off
 
     def _heading(self, head: FloatArray, free: FloatArray, th: FloatArray,
-                 psi0: float) -> FloatArray:
-        """Scaled heading map from the input part ``head`` (p, m + 1, overwritten) and the
-        free headings ``free`` (p,)."""
+                 psi0: float, bias: float = 0.0) -> FloatArray:
+        """Scaled heading map from the input part ``head`` (p, m + 1, overwritten), the
+        free headings ``free`` (p,) and the measured-heading bias ``bias`` (rad)."""
+        if bias:
+            free = free + bias
         head[:, 0] += free - unwrap_near(th, psi0)
         head *= self.head_scale
         return head
@@ -301,8 +322,12 @@ class VelocityKernel:
         self._zsum = double.sum(axis=1)
 
     def maps(self, ds0: FloatArray, psi0: float, u_prev: float, window: Window,
-             measured: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+             measured: FloatArray, slip_bias: float = 0.0,
+             heading_bias: float = 0.0) -> tuple[FloatArray, FloatArray | None]:
         """Lateral and heading error maps (p, m + 1) of one step.
+
+        A slip bias ``d`` moves the linearization to the model's input ``u_prev + d`` (the
+        moves are unchanged: a constant bias cancels in the increments).
 
         Parameters
         ----------
@@ -314,14 +339,17 @@ class VelocityKernel:
             Last applied slip angle (the linearization input and ``u_{-1}``), rad.
         window, measured
             As for :meth:`PositionKernel.maps`.
+        slip_bias, heading_bias : float
+            As for :meth:`PositionKernel.trajectory_maps`, rad.
         """
         th = window.headings
-        b = self.kr * math.cos(u_prev)
+        u_lin = u_prev + slip_bias if slip_bias else u_prev
+        b = self.kr * math.cos(u_lin)
         dx0, dy0, dpsi0 = float(ds0[0]), float(ds0[1]), float(ds0[2])
         z = self._zs * b
         z += self._zw
         z[:, 0] = self._zsum * dpsi0 - (self._zs0 * b + self._zw0) * u_prev
-        gain = np.cos((psi0 + u_prev) - th)
+        gain = np.cos((psi0 + u_lin) - th)
         gain *= self._tv_scale
         lat: FloatArray = gain[:, None] * z
         off, sn, cs = normal_offset(window, measured)
@@ -336,5 +364,7 @@ class VelocityKernel:
         head: FloatArray = self._zw * b
         head[:, 0] = (self._count * dpsi0 - (b * u_prev) * self._zw0 + psi0) \
             - unwrap_near(th, psi0)
+        if heading_bias:
+            head[:, 0] += heading_bias
         head *= self.head_scale
         return lat, head

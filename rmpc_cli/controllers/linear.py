@@ -16,8 +16,22 @@ import numpy as np
 from rmpc_cli.controllers.base import HorizonController, local_state
 from rmpc_cli.controllers.condensed import CondensedQP, Horizon
 from rmpc_cli.controllers.kernels import PositionKernel
-from rmpc_cli.plant import FloatArray
+from rmpc_cli.plant import Bicycle, FloatArray
 from rmpc_cli.references.base import Window
+
+
+def lti_model(bike: Bicycle, state: FloatArray, beta: float,
+              ts: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The LTI model ``s+ = A s + B beta + c`` linearized at ``state`` (3,) and ``beta`` (rad).
+
+    ``c`` is taken with the operating point's position moved to the origin: (A - I) has zero
+    x and y columns, so c is the same in every translated frame (the model holds in absolute
+    and in local coordinates alike). Returns ``A`` (3, 3), ``B`` (3,), ``c`` (3,).
+    """
+    a, b, c = bike.affine(np.asarray(state, dtype=float), float(beta), ts)
+    origin = np.array([0.0, 0.0, float(state[2])])
+    c = bike.euler(origin, float(beta), ts) - a @ origin - b * float(beta)
+    return a, b, c
 
 
 class LinearMPC(HorizonController):
@@ -25,11 +39,7 @@ class LinearMPC(HorizonController):
 
     def reset(self, state: FloatArray, beta: float) -> None:
         super().reset(state, beta)
-        a, b, c = self.bike.affine(np.asarray(state, dtype=float), float(beta), self.ts)
-        # c is taken with the operating point's position moved to the origin: (A - I) has
-        # zero x and y columns, so c is the same in every translated frame.
-        origin = np.array([0.0, 0.0, float(state[2])])
-        c = self.bike.euler(origin, float(beta), self.ts) - a @ origin - b * float(beta)
+        a, b, c = lti_model(self.bike, state, beta, self.ts)
         self._a = np.broadcast_to(a, (self.p, 3, 3)).copy()
         self._b = np.broadcast_to(b, (self.p, 3)).copy()
         self._c = np.broadcast_to(c, (self.p, 3)).copy()
@@ -40,7 +50,8 @@ class LinearMPC(HorizonController):
 
     def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
                                                           FloatArray, FloatArray]:
-        return self._a, self._b, self._c, local_state(measured)
+        c = self._c + self._b * self.slip_bias if self.slip_bias else self._c
+        return self._a, self._b, c, local_state(measured)
 
     def condensed_matrices(self, measured: FloatArray, window: Window,
                            solver: CondensedQP) -> tuple[FloatArray, FloatArray]:
@@ -50,5 +61,5 @@ class LinearMPC(HorizonController):
                                     fixed_input=self._u_lin)
             self._kernel = kernel
         lat, head = kernel.point_maps(float(measured[2]), self._u_lin, self._psi_lin, window,
-                                      measured)
+                                      measured, self.slip_bias, self.heading_bias)
         return solver.finish(lat, head, self.u_prev)

@@ -41,6 +41,9 @@ class PositionMPC(HorizonController):
             inputs = self.nominal_inputs()
         else:
             inputs = np.full(self.p, self.u_prev)
+        bias = self.slip_bias
+        if bias:  # the model's input is u + d: linearize there, and c + B d shifts u to u + d
+            inputs = inputs + bias
         a = np.empty((self.p, 3, 3))
         b = np.empty((self.p, 3))
         c = np.empty((self.p, 3))
@@ -49,6 +52,8 @@ class PositionMPC(HorizonController):
             a[i], b[i], c[i] = self.bike.affine(s, float(inputs[i]), self.ts)
             if self.linearize == "trajectory":
                 s = self.bike.euler(s, float(inputs[i]), self.ts)
+        if bias:
+            c += b * bias
         return a, b, c, z0
 
     def nominal_inputs(self) -> FloatArray:
@@ -63,10 +68,14 @@ class PositionMPC(HorizonController):
         if kernel is None or kernel.qp is not solver:
             kernel = self._kernel = PositionKernel(self._hz, self.bike, self.ts, solver)
         psi0 = float(measured[2])
+        bias, hbias = self.slip_bias, self.heading_bias
         if self.linearize == "trajectory":
             nominal = self.nominal_inputs() if self.plan is not None else np.full(self.p,
                                                                                   self.u_prev)
-            lat, head = kernel.trajectory_maps(psi0, nominal, window, measured)
-        else:  # one model, at the measured heading and the last input
-            lat, head = kernel.point_maps(psi0, self.u_prev, psi0, window, measured)
+            if bias:
+                nominal = nominal + bias
+            lat, head = kernel.trajectory_maps(psi0, nominal, window, measured, bias, hbias)
+        else:  # one model, at the measured heading and the last input (plus the slip bias)
+            u_lin = self.u_prev + bias if bias else self.u_prev
+            lat, head = kernel.point_maps(psi0, u_lin, psi0, window, measured, bias, hbias)
         return solver.finish(lat, head, self.u_prev)

@@ -53,8 +53,12 @@ class VelocityMPC(HorizonController):
     def increment(self, measured: FloatArray) -> FloatArray:
         """Measured ``s_k - s_{k-1}`` (3,); at the first step, the model's prediction."""
         if self._last is None:
-            return self.bike.euler(measured, self.u_prev, self.ts) - measured
+            return self.bike.euler(measured, self._u_lin(), self.ts) - measured
         return np.asarray(measured, dtype=float) - self._last
+
+    def _u_lin(self) -> float:
+        """The model's input over the last sample: last applied input plus the slip bias."""
+        return self.u_prev + self.slip_bias if self.slip_bias else self.u_prev
 
     def _take_increment(self, measured: FloatArray) -> FloatArray:
         """The measured increment (3,), remembering ``measured`` for the next step."""
@@ -65,7 +69,7 @@ class VelocityMPC(HorizonController):
     def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
                                                           FloatArray, FloatArray]:
         ds0 = self._take_increment(measured)
-        a3, b3 = self.bike.jacobians(local_state(measured), self.u_prev, self.ts)
+        a3, b3 = self.bike.jacobians(local_state(measured), self._u_lin(), self.ts)
         a = np.zeros((7, 7))
         a[0:3, 0:3] = a3
         a[0:3, 6] = -b3
@@ -83,5 +87,6 @@ class VelocityMPC(HorizonController):
         if kernel is None or kernel.qp is not solver:
             kernel = self._kernel = VelocityKernel(self._hz, self.bike, self.ts, solver)
         ds0 = self._take_increment(measured)
-        lat, head = kernel.maps(ds0, float(measured[2]), self.u_prev, window, measured)
+        lat, head = kernel.maps(ds0, float(measured[2]), self.u_prev, window, measured,
+                                self.slip_bias, self.heading_bias)
         return solver.finish(lat, head, self.u_prev)

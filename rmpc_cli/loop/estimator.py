@@ -1,0 +1,364 @@
+"""State estimators between the sensor and the controller (docs/estimation.md).
+
+Pure numpy; no spec here (:mod:`rmpc_cli.loop.factories` builds them). Every estimator has
+one job: from the new measurement ``y = (x, y, psi)`` and the input applied over the last
+sample, return the state estimate the controller plans from, and (with a disturbance model)
+the estimated bias.
+
+State of the filters: ``z = (x, y, psi)`` (m, m, rad), augmented with a bias ``d`` (rad) by
+the disturbance model:
+
+- ``none``: ``z+ = f(z, u)``, ``y = z``;
+- ``input``: a slip-angle bias, ``z+ = f(z, u + d)``, ``d+ = d``, ``y = z``;
+- ``output``: a bias on the measured heading, ``z+ = f(z, u)``, ``d+ = d``,
+  ``y = z + (0, 0, d)``.
+
+The bias is a random walk (integrated white noise), which is what makes the controller's
+prediction offset-free under a constant disturbance of the modelled kind. A bias on the
+measured x or y is not detectable (the model is translation invariant) and is not offered.
+
+Each step, :meth:`Estimator.update` predicts with the input applied over the last sample and
+corrects with the new measurement (a "filtered" estimate, the measurement of step k included).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from rmpc_cli.plant import Bicycle, FloatArray
+
+
+class Estimator(ABC):
+    """What the closed loop asks of a state estimator."""
+
+    #: ``none``, ``input`` or ``output``: what :attr:`bias` means
+    disturbance_model: str = "none"
+
+    @abstractmethod
+    def reset(self, measured: FloatArray) -> FloatArray:
+        """Start from the first measurement (3,); returns the first estimate (3,)."""
+
+    @abstractmethod
+    def update(self, measured: FloatArray, u_applied: float) -> FloatArray:
+        """Estimate (3,) after the input ``u_applied`` (rad, the model's slip angle applied
+        over the last sample) and the new measurement ``measured`` (3,)."""
+
+    @property
+    def bias(self) -> float:
+        """The estimated bias (rad): slip (``input``) or measured heading (``output``);
+        NaN without a disturbance model."""
+        return math.nan
+
+    @property
+    def slip_bias(self) -> float:
+        """The estimated slip-angle bias (rad) the controller adds to its model's input."""
+        return self.bias if self.disturbance_model == "input" else 0.0
+
+    @property
+    def heading_bias(self) -> float:
+        """The estimated measured-heading bias (rad) the controller adds to its predicted
+        heading."""
+        return self.bias if self.disturbance_model == "output" else 0.0
+
+
+class PassThrough(Estimator):
+    """No estimator: the controller plans from the measurement itself."""
+
+    def reset(self, measured: FloatArray) -> FloatArray:
+        return measured
+
+    def update(self, measured: FloatArray, u_applied: float) -> FloatArray:
+        return measured
+
+
+# ---------------------------------------------------------------------------- models
+
+
+class TransitionModel(ABC):
+    """One sample of the filter's model on the (augmented) state (n,)."""
+
+    n: int
+
+    @abstractmethod
+    def step(self, z: FloatArray, u: float) -> tuple[FloatArray, FloatArray]:
+        """The predicted state ``f(z, u)`` (n,) and its Jacobian ``df/dz`` (n, n)."""
+
+
+@dataclass(frozen=True)
+class AffineModel(TransitionModel):
+    """``z+ = A z + B u + c`` (an LTI model: the Jacobian is ``A``).
+
+    Attributes
+    ----------
+    a : ndarray, shape (n, n)
+    b, c : ndarray, shape (n,)
+    """
+
+    a: FloatArray
+    b: FloatArray
+    c: FloatArray
+
+    @property
+    def n(self) -> int:  # type: ignore[override]
+        return int(self.a.shape[0])
+
+    def step(self, z: FloatArray, u: float) -> tuple[FloatArray, FloatArray]:
+        return self.a @ z + self.b * u + self.c, self.a
+
+
+def augment(a: FloatArray, b: FloatArray, c: FloatArray, disturbance_model: str) -> AffineModel:
+    """The affine model ``s+ = A s + B u + c`` (3 states) with the disturbance model's bias
+    state appended (``input``: the bias adds to u; ``output``: it only enters the output)."""
+    if disturbance_model == "none":
+        return AffineModel(np.array(a, dtype=float), np.array(b, dtype=float),
+                           np.array(c, dtype=float))
+    aa = np.eye(4)
+    aa[:3, :3] = a
+    if disturbance_model == "input":
+        aa[:3, 3] = b
+    return AffineModel(aa, np.append(b, 0.0), np.append(c, 0.0))
+
+
+class EulerBicycle(TransitionModel):
+    """The controller's Euler bicycle ``s+ = s + Ts g(s, u)`` with the disturbance state.
+
+    Parameters
+    ----------
+    bike : Bicycle
+        The controller's model vehicle.
+    ts : float
+        Sample time, s.
+    disturbance_model : {"none", "input", "output"}
+    """
+
+    def __init__(self, bike: Bicycle, ts: float, disturbance_model: str) -> None:
+        self.bike, self.ts = bike, ts
+        self.model = disturbance_model
+        self.n = 3 if disturbance_model == "none" else 4
+
+    def step(self, z: FloatArray, u: float) -> tuple[FloatArray, FloatArray]:
+        s = z[:3]
+        u_model = u + float(z[3]) if self.model == "input" else u
+        a, b = self.bike.jacobians(s, u_model, self.ts)
+        nxt = self.bike.euler(s, u_model, self.ts)
+        if self.n == 3:
+            return nxt, a
+        jac = np.eye(4)
+        jac[:3, :3] = a
+        if self.model == "input":
+            jac[:3, 3] = b
+        return np.append(nxt, z[3]), jac
+
+
+def output_matrix(disturbance_model: str) -> FloatArray:
+    """``C`` (3, n): the measured ``(x, y, psi)`` from the (augmented) state."""
+    if disturbance_model == "none":
+        return np.eye(3)
+    c = np.zeros((3, 4))
+    c[:, :3] = np.eye(3)
+    if disturbance_model == "output":
+        c[2, 3] = 1.0
+    return c
+
+
+# ---------------------------------------------------------------------------- Riccati
+
+
+def unobservable_modes(a: FloatArray, c: FloatArray, tol: float = 1e-9) -> FloatArray:
+    """Eigenvalues of ``A`` on its unobservable subspace (empty when (A, C) is observable).
+
+    The unobservable subspace is the null space of the observability matrix
+    ``[C; CA; ...; CA^(n-1)]`` (an A-invariant subspace, found by SVD with relative
+    tolerance ``tol``); ``A`` restricted to it, in an orthonormal basis ``N``, is ``N' A N``.
+    """
+    n = a.shape[0]
+    blocks, power = [], np.eye(n)
+    for _ in range(n):
+        blocks.append(c @ power)
+        power = a @ power
+    obs = np.vstack(blocks)
+    _, sv, vt = np.linalg.svd(obs)
+    rank = int(np.sum(sv > tol * max(1.0, float(sv[0]))))
+    basis = vt[rank:].T
+    if basis.shape[1] == 0:
+        return np.zeros(0)
+    eig: FloatArray = np.linalg.eigvals(basis.T @ a @ basis)
+    return eig
+
+
+def is_detectable(a: FloatArray, c: FloatArray) -> bool:
+    """Whether every unobservable mode of (A, C) is strictly stable (|lambda| < 1)."""
+    modes = unobservable_modes(a, c)
+    return bool(np.all(np.abs(modes) < 1.0 - 1e-9))
+
+
+class NotDetectable(ValueError):
+    """The model with its disturbance state cannot be estimated from the measurements."""
+
+
+def steady_state_covariance(a: FloatArray, c: FloatArray, q: FloatArray, r: FloatArray,
+                            max_iter: int = 200, tol: float = 1e-14) -> FloatArray:
+    """A-priori covariance ``P`` (n, n) of the steady-state Kalman filter.
+
+    ``P`` solves the filter's discrete algebraic Riccati equation
+    ``P = A P A' - A P C' (C P C' + R)^-1 C P A' + Q``, found by the structure-preserving
+    doubling iteration (each iteration doubles the horizon of the Riccati recursion, so it
+    converges quadratically). Detectability of (A, C) is checked first (with ``Q > 0`` it
+    is what a stabilizing solution needs), and the result is checked: its error dynamics
+    ``(I - K C) A`` must be strictly stable.
+
+    Raises
+    ------
+    NotDetectable
+        When (A, C) has an unobservable mode on or outside the unit circle.
+    ArithmeticError
+        When the iteration does not converge.
+    """
+    if not is_detectable(a, c):
+        raise NotDetectable("the augmented model is not detectable from the measurements")
+    # the filter DARE is the control DARE of (A', C'): doubling on (A', C' R^-1 C, Q)
+    ak = a.T.copy()
+    gk = c.T @ np.linalg.solve(r, c)
+    hk = q.copy()
+    eye = np.eye(a.shape[0])
+    for _ in range(max_iter):
+        w = eye + gk @ hk
+        ak_w = ak @ np.linalg.inv(w)
+        h_next = hk + ak.T @ hk @ np.linalg.solve(w, ak)
+        g_next = gk + ak_w @ gk @ ak.T
+        ak = ak_w @ ak
+        done = np.max(np.abs(h_next - hk)) <= tol * max(1.0, float(np.max(np.abs(h_next))))
+        hk, gk = 0.5 * (h_next + h_next.T), 0.5 * (g_next + g_next.T)
+        if done:
+            break
+    else:
+        raise ArithmeticError("the Riccati doubling iteration did not converge")
+    gain = kalman_gain(hk, c, r)
+    closed = (eye - gain @ c) @ a
+    if np.max(np.abs(np.linalg.eigvals(closed))) >= 1.0:
+        raise ArithmeticError("the Riccati solution does not give a stable filter")
+    return hk
+
+
+def kalman_gain(p: FloatArray, c: FloatArray, r: FloatArray) -> FloatArray:
+    """Filter gain ``K = P C' (C P C' + R)^-1`` (n, m) from the a-priori covariance."""
+    s = c @ p @ c.T + r
+    gain = np.asarray(np.linalg.solve(s, c @ p).T, dtype=float)  # (S^-1 C P)' = P C' S^-1
+    return gain
+
+
+# ---------------------------------------------------------------------------- filters
+
+
+class _Augmented(Estimator):
+    """Shared bookkeeping: the augmented state, its first value, the reported parts."""
+
+    def __init__(self, disturbance_model: str) -> None:
+        self.disturbance_model = disturbance_model
+        self._n = 3 if disturbance_model == "none" else 4
+        self._z: FloatArray = np.zeros(self._n)
+
+    def _first(self, measured: FloatArray) -> FloatArray:
+        """The first estimate: the measurement, bias 0 (what a vague prior gives)."""
+        z = np.zeros(self._n)
+        z[:3] = measured
+        self._z = z
+        return z[:3].copy()
+
+    @property
+    def bias(self) -> float:
+        return float(self._z[3]) if self._n == 4 else math.nan
+
+    @property
+    def state(self) -> FloatArray:
+        """The whole (augmented) estimate (n,)."""
+        return self._z.copy()
+
+
+class SteadyStateKalman(_Augmented):
+    """Linear Kalman filter with the steady-state gain, on an LTI model.
+
+    Parameters
+    ----------
+    model : AffineModel
+        The (augmented) LTI model, n states.
+    c : ndarray, shape (3, n)
+        Output matrix.
+    q : ndarray, shape (n, n)
+        Process noise covariance per step.
+    r : ndarray, shape (3, 3)
+        Measurement noise covariance.
+    disturbance_model : {"none", "input", "output"}
+    """
+
+    def __init__(self, model: AffineModel, c: FloatArray, q: FloatArray, r: FloatArray,
+                 disturbance_model: str) -> None:
+        super().__init__(disturbance_model)
+        self.model, self.c = model, c
+        self.covariance = steady_state_covariance(model.a, c, q, r)
+        self.gain = kalman_gain(self.covariance, c, r)
+        # z+ = (I - K C)(A z + B u + c) + K y: the constant parts folded once
+        eye = np.eye(model.n)
+        self._ikc = eye - self.gain @ c
+        self._ikc_a = self._ikc @ model.a
+        self._ikc_b = self._ikc @ model.b
+        self._ikc_c = self._ikc @ model.c
+
+    def reset(self, measured: FloatArray) -> FloatArray:
+        return self._first(measured)
+
+    def update(self, measured: FloatArray, u_applied: float) -> FloatArray:
+        z = self._ikc_a @ self._z
+        z += self._ikc_b * u_applied
+        z += self._ikc_c
+        z += self.gain @ measured
+        self._z = z
+        return z[:3].copy()
+
+
+class ExtendedKalman(_Augmented):
+    """Extended Kalman filter (time-varying gain) on a :class:`TransitionModel`.
+
+    Parameters
+    ----------
+    model : TransitionModel
+        Prediction model with its Jacobian (on a linear model this is the Kalman filter).
+    c : ndarray, shape (3, n)
+        Output matrix (the outputs are linear in the state).
+    q : ndarray, shape (n, n)
+        Process noise covariance per step.
+    r : ndarray, shape (3, 3)
+        Measurement noise covariance.
+    p0 : ndarray, shape (n, n)
+        Covariance of the first estimate (the first measurement, bias 0).
+    disturbance_model : {"none", "input", "output"}
+    """
+
+    def __init__(self, model: TransitionModel, c: FloatArray, q: FloatArray, r: FloatArray,
+                 p0: FloatArray, disturbance_model: str) -> None:
+        super().__init__(disturbance_model)
+        self.model, self.c, self.q, self.r, self.p0 = model, c, q, r, p0
+        self.covariance = p0.copy()
+        self.gain = np.zeros((self._n, 3))
+
+    def reset(self, measured: FloatArray) -> FloatArray:
+        self.covariance = self.p0.copy()
+        return self._first(measured)
+
+    def update(self, measured: FloatArray, u_applied: float) -> FloatArray:
+        zp, jac = self.model.step(self._z, u_applied)
+        c = self.c
+        pp = jac @ self.covariance @ jac.T + self.q
+        cp = c @ pp
+        gain = np.asarray(np.linalg.solve(cp @ c.T + self.r, cp).T, dtype=float)
+        z = zp + gain @ (measured - c @ zp)
+        ikc = np.eye(self._n) - gain @ c
+        # Joseph form: stays symmetric positive definite in floating point
+        self.covariance = ikc @ pp @ ikc.T + gain @ self.r @ gain.T
+        self.gain = gain
+        self._z = z
+        return z[:3].copy()

@@ -1,0 +1,131 @@
+"""Factories: a validated spec in, the loop's numerical parts out (they never see the spec)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rmpc_cli.controllers import model_bicycle
+from rmpc_cli.controllers.linear import lti_model
+from rmpc_cli.disturbances import CHANNELS, MeasurementNoise
+from rmpc_cli.errors import SpecError
+from rmpc_cli.loop.actuator import Actuator, SteeringLimits
+from rmpc_cli.loop.estimator import (
+    Estimator,
+    EulerBicycle,
+    ExtendedKalman,
+    NotDetectable,
+    PassThrough,
+    SteadyStateKalman,
+    augment,
+    output_matrix,
+)
+from rmpc_cli.loop.process import SlipDisturbance, stream
+from rmpc_cli.loop.vehicle import PlantSim
+from rmpc_cli.plant import Bicycle
+from rmpc_cli.spec import ExperimentSpec
+
+#: Controllers whose filter is the steady-state Kalman filter on their own LTI model; the
+#: others get the extended Kalman filter on the Euler bicycle.
+LTI_CONTROLLERS = ("baseline", "weight_tuning")
+
+#: Measurement std (m or rad) a filter assumes on an output without noise.
+QUIET_STD = 1e-3
+
+#: Std (rad) of the first bias estimate (0) for the extended filter: a vague prior.
+BIAS_PRIOR_STD = 0.05
+
+
+def plant_bicycle(spec: ExperimentSpec) -> Bicycle:
+    """The simulated vehicle: nominal geometry with the spec's mismatch scales."""
+    v, p = spec.vehicle, spec.plant
+    return Bicycle(speed=v.speed * p.speed_scale, lf=v.lf, lr=v.lr * p.lr_scale)
+
+
+def build_sensor(spec: ExperimentSpec) -> MeasurementNoise:
+    """Measurement noise and offset: the stream ``default_rng(disturbance.seed)``."""
+    d = spec.disturbance
+    return MeasurementNoise(d.output_noise_std, list(d.noise_on), d.output_offset, d.seed)
+
+
+def build_slip_disturbance(spec: ExperimentSpec) -> SlipDisturbance | None:
+    """The slip-angle process disturbance, or None when the spec has none."""
+    d = spec.disturbance
+    if d.slip_offset == 0.0 and d.slip_noise_std == 0.0:
+        return None
+    return SlipDisturbance(d.slip_offset, d.slip_noise_std, stream(d.seed, "slip_noise"))
+
+
+def build_plant(spec: ExperimentSpec) -> PlantSim:
+    """The true plant at the resolved initial state."""
+    init = spec.plant.initial
+    if init is None:
+        raise ValueError("plant.initial must be resolved before simulating")
+    p = spec.plant
+    return PlantSim(plant_bicycle(spec), spec.controller.ts, p.substeps, p.integrator,
+                    (float(init.x), float(init.y), float(init.psi)),
+                    build_slip_disturbance(spec))
+
+
+def build_actuator(spec: ExperimentSpec) -> Actuator:
+    """Projection onto the steering limits, starting from ``plant.initial.delta``."""
+    init = spec.plant.initial
+    if init is None:
+        raise ValueError("plant.initial must be resolved before simulating")
+    v = spec.vehicle
+    limits = SteeringLimits(v.max_steer, v.max_steer_rate, spec.controller.ts)
+    return Actuator(model_bicycle(spec), limits, float(init.delta))
+
+
+def measurement_std(spec: ExperimentSpec) -> tuple[float, float, float]:
+    """The measurement std (x, y, psi) the filter assumes: given, else the noise std on the
+    noisy outputs (when it is positive), else :data:`QUIET_STD`."""
+    d, given = spec.disturbance, spec.estimator.measurement_std
+    out = []
+    for ch in CHANNELS:
+        value = getattr(given, ch)
+        if value is None:
+            noisy = ch in d.noise_on and d.output_noise_std > 0.0
+            value = d.output_noise_std if noisy else QUIET_STD
+        out.append(float(value))
+    return out[0], out[1], out[2]
+
+
+def noise_covariances(spec: ExperimentSpec) -> tuple[np.ndarray, np.ndarray]:
+    """``Q`` (n, n) per step and ``R`` (3, 3) of the spec's filter."""
+    e = spec.estimator
+    ps = e.process_std
+    q_diag = [ps.x, ps.y, ps.psi]
+    if e.disturbance_model != "none":
+        q_diag.append(ps.disturbance)
+    r_diag = measurement_std(spec)
+    return np.diag(np.square(q_diag)), np.diag(np.square(r_diag))
+
+
+def build_estimator(spec: ExperimentSpec) -> Estimator:
+    """The spec's estimator: none, or the Kalman filter that fits its controller.
+
+    ``baseline``/``weight_tuning``: the steady-state filter on the controller's LTI model
+    (the Euler model linearized once at the initial state and input). Others: the extended
+    filter on the Euler bicycle.
+    """
+    e = spec.estimator
+    if e.type == "none":
+        return PassThrough()
+    init = spec.plant.initial
+    if init is None:
+        raise ValueError("plant.initial must be resolved before simulating")
+    bike, ts, dm = model_bicycle(spec), spec.controller.ts, e.disturbance_model
+    q, r = noise_covariances(spec)
+    c = output_matrix(dm)
+    if spec.controller.model in LTI_CONTROLLERS:
+        state0 = np.array([float(init.x), float(init.y), float(init.psi)])
+        a, b, cc = lti_model(bike, state0, bike.beta_from_delta(float(init.delta)), ts)
+        try:
+            return SteadyStateKalman(augment(a, b, cc, dm), c, q, r, dm)
+        except (NotDetectable, ArithmeticError) as exc:
+            raise SpecError(f"estimator.disturbance_model: {exc}") from None
+    p0 = np.zeros((c.shape[1], c.shape[1]))
+    p0[:3, :3] = r
+    if dm != "none":
+        p0[3, 3] = BIAS_PRIOR_STD**2
+    return ExtendedKalman(EulerBicycle(bike, ts, dm), c, q, r, p0, dm)
