@@ -165,6 +165,26 @@ def output_matrix(disturbance_model: str) -> FloatArray:
     return c
 
 
+def first_covariance(r: FloatArray, bias_std: float, disturbance_model: str) -> FloatArray:
+    """Covariance (n, n) of the first estimate: the first measurement, bias 0.
+
+    The measured outputs' errors are the measurement noise (``R``); the bias is 0 with std
+    ``bias_std`` (rad). With ``output``, the first heading is the measured heading minus the
+    bias estimate, so its error also carries the bias's: var ``R_psi + bias_std^2``,
+    covariance ``-bias_std^2`` with the bias.
+    """
+    if disturbance_model == "none":
+        return np.array(r, dtype=float)
+    p0 = np.zeros((4, 4))
+    p0[:3, :3] = r
+    var = bias_std**2
+    p0[3, 3] = var
+    if disturbance_model == "output":
+        p0[2, 2] += var
+        p0[2, 3] = p0[3, 2] = -var
+    return p0
+
+
 # ---------------------------------------------------------------------------- Riccati
 
 
@@ -247,8 +267,7 @@ def steady_state_covariance(a: FloatArray, c: FloatArray, q: FloatArray, r: Floa
 def kalman_gain(p: FloatArray, c: FloatArray, r: FloatArray) -> FloatArray:
     """Filter gain ``K = P C' (C P C' + R)^-1`` (n, m) from the a-priori covariance."""
     s = c @ p @ c.T + r
-    gain = np.asarray(np.linalg.solve(s, c @ p).T, dtype=float)  # (S^-1 C P)' = P C' S^-1
-    return gain
+    return np.asarray(np.linalg.solve(s, c @ p).T, dtype=float)  # (S^-1 C P)' = P C' S^-1
 
 
 # ---------------------------------------------------------------------------- filters

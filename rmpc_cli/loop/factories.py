@@ -17,6 +17,7 @@ from rmpc_cli.loop.estimator import (
     PassThrough,
     SteadyStateKalman,
     augment,
+    first_covariance,
     output_matrix,
 )
 from rmpc_cli.loop.process import SlipDisturbance, stream
@@ -124,8 +125,5 @@ def build_estimator(spec: ExperimentSpec) -> Estimator:
             return SteadyStateKalman(augment(a, b, cc, dm), c, q, r, dm)
         except (NotDetectable, ArithmeticError) as exc:
             raise SpecError(f"estimator.disturbance_model: {exc}") from None
-    p0 = np.zeros((c.shape[1], c.shape[1]))
-    p0[:3, :3] = r
-    if dm != "none":
-        p0[3, 3] = BIAS_PRIOR_STD**2
+    p0 = first_covariance(r, BIAS_PRIOR_STD, dm)
     return ExtendedKalman(EulerBicycle(bike, ts, dm), c, q, r, p0, dm)
