@@ -9,6 +9,7 @@ estimate re-computed from trajectory.csv alone, and ``estimator: none`` changing
 from __future__ import annotations
 
 import math
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from rmpc_cli.controllers.linear import lti_model
 from rmpc_cli.experiment import resolve
 from rmpc_cli.loop.estimator import (
     AffineModel,
+    BicycleEKF,
     EulerBicycle,
     ExtendedKalman,
     NotDetectable,
@@ -269,7 +271,7 @@ def test_estimator_none_changes_nothing() -> None:
 
 def test_estimator_factory_picks_the_filter() -> None:
     for model, cls in (("baseline", SteadyStateKalman), ("weight_tuning", SteadyStateKalman),
-                       ("position", ExtendedKalman), ("velocity", ExtendedKalman)):
+                       ("position", BicycleEKF), ("velocity", BicycleEKF)):
         spec = resolve(make_spec(controller={"model": model}, estimator={"type": "kalman"},
                                  disturbance={"output_noise_std": 0.05}), Path()).spec
         est = build_estimator(spec)
@@ -305,12 +307,46 @@ def test_velocity_builds_increments_from_the_estimates() -> None:
 
 
 def test_model_bicycle_is_the_filters_model() -> None:
-    spec = resolve(make_spec(controller={"model": "position"}, estimator={"type": "kalman"},
-                             plant={"lr_scale": 0.8}), Path()).spec
+    """The filter uses the controller's nominal vehicle, not the (mismatched) plant."""
+    spec = resolve(make_spec(controller={"model": "position", "ts": 0.05},
+                             estimator={"type": "kalman"}, plant={"lr_scale": 0.8}), Path()).spec
     est = build_estimator(spec)
-    assert isinstance(est, ExtendedKalman)
-    assert isinstance(est.model, EulerBicycle)
-    assert est.model.bike == model_bicycle(spec)  # the nominal vehicle, not the plant
+    q, r = noise_covariances(spec)
+    ref = ExtendedKalman(EulerBicycle(model_bicycle(spec), 0.05, "none"), output_matrix("none"),
+                         q, r, first_covariance(r, 0.05, "none"), "none")
+    y = np.array([1.0, 2.0, 0.3])
+    est.reset(y)
+    ref.reset(y)
+    for k in range(20):
+        y = y + np.array([0.5, 0.05, 0.01])
+        np.testing.assert_allclose(est.update(y, 0.01 * k), ref.update(y, 0.01 * k), rtol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["none", "input", "output"])
+def test_scalar_ekf_is_the_matrix_ekf(model: str) -> None:
+    """BicycleEKF (scalars, the closed loop's) against ExtendedKalman on EulerBicycle."""
+    rng = np.random.default_rng(zlib.crc32(model.encode()))
+    q = q_for(model) * rng.uniform(0.5, 2.0)
+    r = np.diag(rng.uniform(1e-4, 0.1, 3) ** 2)
+    p0 = first_covariance(r, 0.05, model)
+    fast = BicycleEKF(BIKE, TS, q, r, p0, model)
+    ref = ExtendedKalman(EulerBicycle(BIKE, TS, model), output_matrix(model), q, r, p0, model)
+    s = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-4, 4)])
+    y0 = s + rng.normal(0, 0.1, 3)
+    np.testing.assert_array_equal(fast.reset(y0), ref.reset(y0))
+    for _ in range(300):
+        u = float(rng.uniform(-0.3, 0.3))
+        s = BIKE.euler(s, u + 0.02, TS)
+        y = s + rng.normal(0.0, 0.05, 3)
+        got, expected = fast.update(y, u), ref.update(y, u)
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(fast.state, ref.state, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(fast.covariance, ref.covariance, rtol=1e-8, atol=1e-14)
+    if model == "none":
+        assert math.isnan(fast.bias)
+    else:
+        assert fast.bias == pytest.approx(ref.bias, abs=1e-10)
+        assert abs(fast.bias) > 1e-3
 
 
 def test_simulate_logs_the_estimate_it_planned_from() -> None:

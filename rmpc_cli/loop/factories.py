@@ -10,9 +10,8 @@ from rmpc_cli.disturbances import CHANNELS, MeasurementNoise
 from rmpc_cli.errors import SpecError
 from rmpc_cli.loop.actuator import Actuator, SteeringLimits
 from rmpc_cli.loop.estimator import (
+    BicycleEKF,
     Estimator,
-    EulerBicycle,
-    ExtendedKalman,
     NotDetectable,
     PassThrough,
     SteadyStateKalman,
@@ -126,4 +125,4 @@ def build_estimator(spec: ExperimentSpec) -> Estimator:
         except (NotDetectable, ArithmeticError) as exc:
             raise SpecError(f"estimator.disturbance_model: {exc}") from None
     p0 = first_covariance(r, BIAS_PRIOR_STD, dm)
-    return ExtendedKalman(EulerBicycle(bike, ts, dm), c, q, r, p0, dm)
+    return BicycleEKF(bike, ts, q, r, p0, dm)  # ExtendedKalman(EulerBicycle(...)), faster
