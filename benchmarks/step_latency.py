@@ -2,8 +2,9 @@
 
 The latency is what :meth:`HorizonController.step` times and the run logs as
 ``solve_time_s``: model update + QP build + solve, measured with ``time.perf_counter`` over
-closed-loop steps after a warm-up. Run ``python benchmarks/step_latency.py [--steps N]
-[--quick] [--reference sine|track]``.
+closed-loop steps after a warm-up; the estimator's update is timed apart (it runs before
+the controller step). Run ``python benchmarks/step_latency.py [--steps N] [--quick]
+[--reference sine|track]``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ import cvxpy
 import daqp  # noqa: F401  (its version is printed)
 import numpy as np
 
+from rmpc_cli.controllers import model_bicycle
 from rmpc_cli.experiment import resolve, run_experiment
+from rmpc_cli.loop.factories import build_estimator
 from rmpc_cli.simulate import simulate
 from rmpc_cli.spec import ExperimentSpec, validate_data
 
@@ -38,15 +41,56 @@ TARGET_P95_US = 300.0
 TARGET_TOTAL_S = 0.2
 
 
+TARGET_ESTIMATOR_SHARE = 0.2
+#: The estimator measured for the with/without table: the filter with a slip-bias state.
+ESTIMATOR = {"type": "kalman", "disturbance_model": "input"}
+
+
 def spec_for(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
-             ) -> ExperimentSpec:
-    return validate_data({
+             estimator: dict[str, Any] | None = None) -> ExperimentSpec:
+    data: dict[str, Any] = {
         "name": "bench",
         "controller": {**CONTROLLERS[name], "ts": TS, "horizon": horizon,
                        "control_horizon": 5, "solver": solver},
         "reference": {"shape": reference},
         "simulation": {"duration": steps * TS},
-    })
+    }
+    if estimator is not None:
+        data["estimator"] = estimator
+        data["disturbance"] = {"output_noise_std": 0.05}
+    return validate_data(data)
+
+
+def estimator_row(name: str, reference: str, steps: int) -> list[str]:
+    """Controller step and estimator update (us, medians) with and without the estimator,
+    and the whole run's total time, at p = 20.
+
+    The estimator is timed on its own, re-run over the closed loop's logged measurements
+    and applied inputs (the same calls the loop makes)."""
+    plain = resolve(spec_for(name, reference, "daqp", steps + WARMUP), Path())
+    with_est = resolve(spec_for(name, reference, "daqp", steps + WARMUP, estimator=ESTIMATOR),
+                       Path())
+    run_plain = simulate(plain.spec, plain.reference)
+    run_est = simulate(with_est.spec, with_est.reference)
+    d = run_est.data
+    ys = np.column_stack([d["x_meas"], d["y_meas"], d["psi_meas"]])
+    model = model_bicycle(with_est.spec)
+    us = [model.beta_from_delta(float(v)) for v in d["delta"]]
+    est = build_estimator(with_est.spec)
+    est.reset(ys[0])
+    times = []
+    for k in range(1, len(ys)):
+        t0 = time.perf_counter()
+        est.update(ys[k], us[k - 1])
+        times.append(time.perf_counter() - t0)
+    est_us = float(np.median(times[WARMUP:])) * 1e6
+    step_plain = float(np.median(run_plain.data["solve_time_s"][WARMUP:])) * 1e6
+    step_est = float(np.median(d["solve_time_s"][WARMUP:])) * 1e6
+    share = est_us / step_plain
+    return [name, type(est).__name__, f"{step_plain:.1f}", f"{step_est:.1f}", f"{est_us:.1f}",
+            f"{100 * share:.0f}%", f"{run_plain.info['total_time_s']:.3f}",
+            f"{run_est.info['total_time_s']:.3f}",
+            "yes" if share <= TARGET_ESTIMATOR_SHARE else "NO"]
 
 
 def closed_loop_us(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
@@ -163,6 +207,14 @@ def main(argv: list[str] | None = None) -> int:
                          ("yes" if ok else "NO") if name in LTV else "-"])
     table("Whole 1000-step closed loop (plots off): total_time_s, of which controller steps",
           ["controller", "total s", "steps s", "rest s", "<= 0.2 s"], run_rows)
+
+    est_rows = [estimator_row(name, ref, steps) for name in CONTROLLERS]
+    met &= all(r[-1] == "yes" for r in est_rows)
+    table("Estimator at p = 20 (kalman, disturbance_model input, noise 0.05 on y): controller "
+          "step without / with the estimator, the estimator's update, its share of a step, "
+          f"and the whole {steps}-step run without / with it",
+          ["controller", "filter", "step us", "step+est us", "est us", "est/step",
+           "run s", "run+est s", "<= 20%"], est_rows)
     print(f"\nall targets met: {'yes' if met else 'NO'}   "
           f"(benchmark wall time {time.perf_counter() - t_start:.0f} s)")
     return 0

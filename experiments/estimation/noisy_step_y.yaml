@@ -1,0 +1,27 @@
+# State estimation study (docs/estimation.md): 1 m step, Gaussian noise 0.05 on the measured y, every controller with and without
+# the Kalman filter, seeds 0..4. Run: rmpc sweep model estimator.type seed --spec noisy_step_y.yaml
+# Settings: the paper's revised controller (Ts 0.05 s, p 20, m 5) at alpha 1 (the baseline's;
+# weight_tuning is the baseline with scaled weights, and alpha hardly matters here).
+name: estimation_noisy_step_y
+description: "1 m step, Gaussian noise 0.05 on the measured y: with and without the Kalman filter"
+controller:
+  model: position
+  ts: 0.05
+  horizon: 20
+  control_horizon: 5
+reference:
+  shape: step
+  amplitude: 1.0
+  t_step: 1.0
+disturbance:
+  output_noise_std: 0.05
+  noise_on: [y]
+  seed: 0
+estimator:
+  type: kalman
+simulation:
+  duration: 20.0
+sweep:
+  model: [baseline, position, velocity]
+  estimator.type: [none, kalman]
+  seed: [0, 1, 2, 3, 4]
