@@ -4,7 +4,9 @@ Differencing the linearized Euler model gives ``ds_{k+1} = A_k ds_k + B_k dbeta_
 ``ds_k = s_k - s_{k-1}`` and ``A_k = I + Ts df/ds``: paper eqs. 29-32, which agree with
 this once eq. 32's missing parentheses are restored. The input is the move ``dbeta``, so
 the input bound IS the rate bound. To track positions, the controller accumulates the
-predicted increments from the MEASURED position: ``s_i = s_meas + sum_{j<=i} ds_j``.
+predicted increments from the MEASURED position: ``s_i = s_meas + sum_{j<=i} ds_j``. (With
+an estimator, "measured" is the estimate throughout: the increments are then differences
+of successive estimates; see docs/estimation.md.)
 The cost on ``s_i - r_i`` is the paper's cost on increments whose references lead from
 the measured position to the reference points ahead (eqs. 34-37 done as meant), so
 position error feeds back.
