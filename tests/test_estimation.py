@@ -370,3 +370,43 @@ def test_simulate_logs_the_estimate_it_planned_from() -> None:
     est = np.column_stack([run.data["x_est"], run.data["y_est"], run.data["psi_est"]])
     np.testing.assert_array_equal(np.array(seen), est)
     assert float(np.max(np.abs(run.data["y_est"] - run.data["y_meas"]))) > 0.01
+
+
+def test_velocity_increments_are_differences_of_estimates() -> None:
+    from rmpc_cli.controllers import build_controller
+    from rmpc_cli.controllers.velocity import VelocityMPC
+
+    resolved = resolve(make_spec(controller={"model": "velocity", **REVISED},
+                                 reference={"shape": "sine"}, estimator={"type": "kalman"},
+                                 disturbance={"output_noise_std": 0.05, "seed": 3},
+                                 simulation={"duration": 2.0}), Path())
+    ctrl = build_controller(resolved.spec)
+    assert isinstance(ctrl, VelocityMPC)
+    taken: list[np.ndarray] = []
+    original = ctrl._take_increment
+
+    def spy(measured: np.ndarray) -> np.ndarray:
+        ds0 = original(measured)
+        taken.append(ds0.copy())
+        return ds0
+
+    ctrl._take_increment = spy  # type: ignore[method-assign]
+    run = simulate(resolved.spec, resolved.reference, controller=ctrl)
+    est = np.column_stack([run.data["x_est"], run.data["y_est"], run.data["psi_est"]])
+    np.testing.assert_allclose(np.array(taken[1:]), np.diff(est, axis=0), rtol=0, atol=1e-12)
+
+
+ESTIMATION_SPECS = sorted((Path(__file__).resolve().parent.parent / "experiments"
+                           / "estimation").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", ESTIMATION_SPECS, ids=[p.stem for p in ESTIMATION_SPECS])
+def test_estimation_experiments_run(path: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from rmpc_cli.cli import app
+
+    res = CliRunner().invoke(app, ["run", str(path), "--set", "simulation.duration=1.0",
+                                   "--no-plots", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert len(list(tmp_path.glob("*/*/trajectory.csv"))) == 1

@@ -56,6 +56,14 @@ reference: {shape: step, amplitude: -1.0, t_step: 0.5}
 disturbance: {output_offset: 0.02}
 simulation: {duration: 4.0}
 """,
+    "estimation": """\
+name: contract_estimation
+controller: {model: position, ts: 0.2, horizon: 10, control_horizon: 5}
+reference: {shape: sine, amplitude: 1.0, frequency: 0.2}
+disturbance: {output_noise_std: 0.05, slip_offset: 0.01, slip_noise_std: 0.003, seed: 5}
+estimator: {type: kalman, disturbance_model: input}
+simulation: {duration: 4.0}
+""",
     "euler": """\
 name: contract_euler
 controller: {model: weight_tuning}
@@ -143,6 +151,11 @@ def slip(delta: float, lf: float, lr: float) -> float:
     return math.atan(lr / (lf + lr) * math.tan(delta))
 
 
+def plant_slip(row: dict[str, str], lf: float, lr: float) -> float:
+    """The plant's slip angle of a row: of the steering, plus the process disturbance."""
+    return slip(float(row["delta"]), lf, lr) + float(row["slip_disturbance"])
+
+
 def resimulation_error(run: RunFiles, method: str, substeps: int) -> float:
     """Largest |logged state k+1 - independent step from logged state k and delta k|."""
     v, lf, lr = plant_params(run.spec)
@@ -150,7 +163,7 @@ def resimulation_error(run: RunFiles, method: str, substeps: int) -> float:
     worst = 0.0
     for now, nxt in zip(run.rows, run.rows[1:], strict=False):
         s = (float(now["x"]), float(now["y"]), float(now["psi"]))
-        pred = advance(s, slip(float(now["delta"]), lf, lr), ts, substeps, v, lr, method)
+        pred = advance(s, plant_slip(now, lf, lr), ts, substeps, v, lr, method)
         got = (float(nxt["x"]), float(nxt["y"]), float(nxt["psi"]))
         worst = max(worst, *(abs(a - b) for a, b in zip(pred, got, strict=True)))
     return worst
@@ -188,8 +201,11 @@ def test_first_row_is_the_initial_state(case: RunFiles) -> None:
 def test_logged_beta_is_the_plant_slip_of_delta(case: RunFiles) -> None:
     _, lf, lr = plant_params(case.spec)
     for r in case.rows:
-        assert float(r["beta"]) == pytest.approx(slip(float(r["delta"]), lf, lr),
-                                                 rel=1e-12, abs=1e-15)
+        assert float(r["beta"]) == pytest.approx(plant_slip(r, lf, lr), rel=1e-12, abs=1e-15)
+    if case.spec["disturbance"]["slip_offset"] or case.spec["disturbance"]["slip_noise_std"]:
+        assert len({r["slip_disturbance"] for r in case.rows}) > 1
+    else:
+        assert {r["slip_disturbance"] for r in case.rows} == {"0.0"}
 
 
 def test_independent_plant_reproduces_every_step(case: RunFiles) -> None:
