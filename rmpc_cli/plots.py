@@ -35,6 +35,8 @@ def signal_response(run: Run) -> Figure:
     t = run.column("t")
     if np.any(run.column("y_meas") != run.column("y")):
         ax.plot(t, run.column("y_meas"), color="0.75", lw=0.8, label="y measured")
+    if "y_est" in run.data and np.any(run.column("y_est") != run.column("y_meas")):
+        ax.plot(t, run.column("y_est"), color="C2", lw=0.9, label="y estimated")
     ax.plot(t, run.column("y_ref"), "k--", lw=1.2, label="reference")
     ax.plot(t, run.column("y"), color="C0", lw=1.6, label="y")
     ax.set(xlabel="t [s]", ylabel="y [m]", title=_title(run))
