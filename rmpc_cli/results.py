@@ -87,6 +87,7 @@ def trajectory_csv(run: Run) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     names = [name for name in TRAJECTORY_COLUMNS if name in run.data]
+    names += [name for name in run.data if name not in TRAJECTORY_COLUMNS]  # logged extras
     writer.writerow(names)
     steps = run.steps
     writer.writerows(zip(*(_cells(name, run.data[name])[:steps] for name in names),

@@ -199,3 +199,23 @@ def test_disturbance_model_the_controller_cannot_use(tmp_path: Path) -> None:
     assert f"{spec}:6: estimator.disturbance_model: 'input' is not available for controller" \
         in lines[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_recorder_takes_a_new_signal_in_one_keyword() -> None:
+    from rmpc_cli.loop.recorder import Recorder
+    from rmpc_cli.results import trajectory_csv
+    from rmpc_cli.run import Run
+
+    rec = Recorder(("step", "t", "status"))
+    for k in range(3):
+        rec.log(step=k, t=0.1 * k, status="optimal", extra=float(k) ** 2)
+    data = rec.data()
+    assert list(data) == ["step", "t", "status", "extra"]
+    assert data["step"].dtype == np.int64
+    np.testing.assert_array_equal(data["extra"], [0.0, 1.0, 4.0])
+    text = trajectory_csv(Run(data=data, spec={}))
+    assert text.splitlines()[0] == "step,t,status,extra"
+    assert text.splitlines()[3] == "2,0.2,optimal,4.0"
+    rec.log(step=3, t=0.3)  # a row without a required column
+    with pytest.raises(ValueError, match="row 3"):
+        rec.data()

@@ -15,12 +15,19 @@ class Recorder:
     Parameters
     ----------
     columns : tuple of str
-        Every column a row must have, in order.
+        The columns every row must have, in their order; a row's other names become further
+        columns after them, in the order of the first row (every row must have the same).
     """
 
     def __init__(self, columns: tuple[str, ...]) -> None:
-        self.columns = columns
+        self.required = columns
         self._rows: list[dict[str, Any]] = []
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Every column: the required ones, then the first row's others."""
+        extra = [k for k in self._rows[0] if k not in self.required] if self._rows else []
+        return (*self.required, *extra)
 
     def log(self, **values: Any) -> None:
         """Record one step's signals, by column name."""
@@ -38,13 +45,14 @@ class Recorder:
 
         Raises ValueError if a row's names are not exactly :attr:`columns`.
         """
-        expected = set(self.columns)
+        names = self.columns
+        expected = set(names)
         for k, row in enumerate(self._rows):
             if row.keys() != expected:
                 missing, extra = expected - row.keys(), row.keys() - expected
                 raise ValueError(f"row {k}: missing {sorted(missing)}, unknown {sorted(extra)}")
         out: dict[str, Any] = {}
-        for name in self.columns:
+        for name in names:
             values = self.column(name)
             if name in STR_COLUMNS:
                 out[name] = values
