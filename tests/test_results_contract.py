@@ -57,6 +57,14 @@ reference: {shape: step, amplitude: -1.0, t_step: 0.5}
 disturbance: {output_offset: 0.02}
 simulation: {duration: 4.0}
 """,
+    "estimation": """\
+name: contract_estimation
+controller: {model: position, ts: 0.2, horizon: 10, control_horizon: 5}
+reference: {shape: sine, amplitude: 1.0, frequency: 0.2}
+disturbance: {output_noise_std: 0.05, slip_offset: 0.01, slip_noise_std: 0.003, seed: 5}
+estimator: {type: kalman, disturbance_model: input}
+simulation: {duration: 4.0}
+""",
     "euler": """\
 name: contract_euler
 controller: {model: weight_tuning}
@@ -144,6 +152,11 @@ def slip(delta: float, lf: float, lr: float) -> float:
     return math.atan(lr / (lf + lr) * math.tan(delta))
 
 
+def plant_slip(row: dict[str, str], lf: float, lr: float) -> float:
+    """The plant's slip angle of a row: of the steering, plus the process disturbance."""
+    return slip(float(row["delta"]), lf, lr) + float(row["slip_disturbance"])
+
+
 def resimulation_error(run: RunFiles, method: str, substeps: int) -> float:
     """Largest |logged state k+1 - independent step from logged state k and delta k|."""
     v, lf, lr = plant_params(run.spec)
@@ -151,7 +164,7 @@ def resimulation_error(run: RunFiles, method: str, substeps: int) -> float:
     worst = 0.0
     for now, nxt in zip(run.rows, run.rows[1:], strict=False):
         s = (float(now["x"]), float(now["y"]), float(now["psi"]))
-        pred = advance(s, slip(float(now["delta"]), lf, lr), ts, substeps, v, lr, method)
+        pred = advance(s, plant_slip(now, lf, lr), ts, substeps, v, lr, method)
         got = (float(nxt["x"]), float(nxt["y"]), float(nxt["psi"]))
         worst = max(worst, *(abs(a - b) for a, b in zip(pred, got, strict=True)))
     return worst
@@ -189,8 +202,11 @@ def test_first_row_is_the_initial_state(case: RunFiles) -> None:
 def test_logged_beta_is_the_plant_slip_of_delta(case: RunFiles) -> None:
     _, lf, lr = plant_params(case.spec)
     for r in case.rows:
-        assert float(r["beta"]) == pytest.approx(slip(float(r["delta"]), lf, lr),
-                                                 rel=1e-12, abs=1e-15)
+        assert float(r["beta"]) == pytest.approx(plant_slip(r, lf, lr), rel=1e-12, abs=1e-15)
+    if case.spec["disturbance"]["slip_offset"] or case.spec["disturbance"]["slip_noise_std"]:
+        assert len({r["slip_disturbance"] for r in case.rows}) > 1
+    else:
+        assert {r["slip_disturbance"] for r in case.rows} == {"0.0"}
 
 
 def test_independent_plant_reproduces_every_step(case: RunFiles) -> None:
@@ -295,6 +311,7 @@ def test_spec_yaml_is_fully_resolved(case: RunFiles) -> None:
     assert set(s["plant"]["initial"]) == {"x", "y", "psi", "delta"}
     assert set(s["controller"]) == {"model", "ts", "horizon", "control_horizon", "weights",
                                     "alpha", "alpha_rule", "linearize", "solver"}
-    assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed"}
+    assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed",
+                                     "slip_offset", "slip_noise_std"}
     assert isinstance(s["simulation"]["duration"], float)
     assert "preview" in s["reference"]
