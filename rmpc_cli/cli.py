@@ -34,7 +34,11 @@ out = Console()
 err = Console(stderr=True)
 
 DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks for errors.")]
-ISSUES_URL = "https://github.com/rmpc/rmpc/issues"
+AllowDirOpt = Annotated[list[Path] | None, typer.Option(
+    "--allow-dir", help="Also allow data files a spec names (reference.file) under this folder "
+                        "(repeatable; default: the spec's folder and the current folder).")]
+#: longest line printed for one problem (values inside are already cut shorter)
+MAX_LINE_CHARS = 2000
 
 
 @contextlib.contextmanager
@@ -45,18 +49,24 @@ def guarded(debug: bool) -> Iterator[None]:
     except UserError as exc:
         if debug:
             traceback.print_exc()
+        from rmpc_cli.files import one_line
+
         for line in exc.problems:
-            err.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
+            err.print(f"[bold red]error:[/] {escape(one_line(line, MAX_LINE_CHARS))}",
+                      highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
     except (typer.Exit, typer.Abort, KeyboardInterrupt):
         raise
     except Exception as exc:
         if debug:
             traceback.print_exc()
+        from rmpc_cli.files import one_line
+
         err.print(
             f"[bold red]internal error (a bug in rmpc {__version__}):[/] "
-            f"{type(exc).__name__}: {escape(str(exc))}\nPlease report it at {ISSUES_URL} with"
-            " the spec and the output of the same command with --debug.",
+            f"{type(exc).__name__}: {escape(one_line(str(exc), MAX_LINE_CHARS))}\nPlease report"
+            " it to the project's issue tracker with the spec and the output of the same "
+            "command with --debug.",
             highlight=False, soft_wrap=True,
         )
         raise typer.Exit(1) from None
@@ -121,18 +131,20 @@ def run(
     out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the figures.")] = False,
     pdf: Annotated[bool, typer.Option("--pdf", help="Also write PDF figures.")] = False,
+    allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
 ) -> None:
     """Run one experiment and write results/<name>/<run id>/."""
-    from rmpc_cli.experiment import run_experiment
-    from rmpc_cli.spec import load_spec
+    from rmpc_cli.experiment import run_resolved
+    from rmpc_cli.sweep import check_spec
 
     with guarded(debug):
-        experiment = load_spec(spec, tuple(set_ or ()))
+        resolved = check_spec(spec, tuple(set_ or ()), allow_dir or ())
+        experiment = resolved.spec
         progress = LazyProgress(f"{experiment.name} ({experiment.controller.model})")
         try:
-            outcome = run_experiment(experiment, spec.parent, out_dir, plots=not no_plots,
-                                     pdf=pdf, on_step=progress)
+            outcome = run_resolved(resolved, out_dir, plots=not no_plots, pdf=pdf,
+                                   on_step=progress)
         finally:
             progress.close()
         out.print(metrics_table(escape(f"{experiment.name}: {outcome.folder}"), outcome.metrics))
@@ -149,15 +161,15 @@ def run(
 def validate(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a dotted key.")] = None,
+    allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
 ) -> None:
-    """Check a spec (and its reference files) without running it: exit 0 or 2."""
-    from rmpc_cli.experiment import resolve
-    from rmpc_cli.spec import load_spec
+    """Check a spec completely without running it (its reference file, its controller and
+    every point of its sweep: block): exit 0 or 2."""
+    from rmpc_cli.sweep import check_spec
 
     with guarded(debug):
-        experiment = load_spec(spec, tuple(set_ or ()))
-        resolve(experiment, spec.parent)
+        experiment = check_spec(spec, tuple(set_ or ()), allow_dir or ()).spec
         out.print(escape(f"{spec}: ok ({experiment.controller.model} on "
                          f"{experiment.reference.shape})"), soft_wrap=True)
 
@@ -205,6 +217,14 @@ def list_() -> None:
         table.add_column(escape(col))
     for key, default, text in _fields(ExperimentSpec):
         table.add_row(key, escape(default), escape(text))
+    out.print(table)
+    from rmpc_cli.limits import TABLE as LIMITS
+
+    table = Table(title="limits (docs/limits.md)", header_style="bold")
+    for col in ("limit", "value", "bounds"):
+        table.add_column(col)
+    for name, (value, text) in LIMITS.items():
+        table.add_row(name, f"{value}", escape(text))
     out.print(table)
 
 
@@ -291,6 +311,10 @@ def sweep(
     ] = False,
     out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip all figures.")] = False,
+    max_runs: Annotated[int | None, typer.Option(
+        "--max-runs", min=1, help="Allow a grid of up to N points (default: see rmpc list).")
+    ] = None,
+    allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
 ) -> None:
     """Sweep parameters over a grid: run folders, summary.csv and figures."""
@@ -299,10 +323,13 @@ def sweep(
 
     try:
         with guarded(debug):
-            data, base_dir, source = sw.load_base(spec)
+            data, base_dir, locator = sw.load_base_located(spec)
+            source = locator.source
             block = data.get("sweep") if isinstance(data.get("sweep"), dict) else {}
-            grid = sw.plan(data, base_dir, sw.build_params(params, values, block or {}, source),
-                           out_dir, source)
+            grid = sw.plan(data, base_dir,
+                           sw.build_params(params, values, block or {}, source, max_runs),
+                           out_dir, source, locator=locator, allowed=allow_dir or (),
+                           max_runs=max_runs)
             executor = Executor(workers or default_workers(), scheduler,
                                 preload=() if no_plots else ("rmpc_cli.plots",))
             # The executor first: it forks its workers before the progress bar's thread runs.
@@ -386,6 +413,7 @@ def reproduce(
         "--quick", help="Cap every duration at 5 s (for CI; numbers not comparable).")] = False,
     out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
     workers: WorkersOpt = None,
+    allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
 ) -> None:
     """Run every experiments/paper/*.yaml, then write results/report/."""
@@ -398,7 +426,7 @@ def reproduce(
             # The executor first: it forks its workers before the progress bar's thread runs.
             with executor, SweepProgress("reproduce") as progress:
                 plans, report = run_all(Path.cwd(), out_dir, executor, quick=quick,
-                                        on_progress=progress)
+                                        on_progress=progress, allowed=allow_dir or ())
             out.print(f"report: {report / 'REPORT.md'}")
             failed = [r for pl in plans for r in pl.rows if r["status"] == "error"]
             if failed:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rmpc_cli.errors import UserError
+from rmpc_cli.files import FileProblem, read_bounded
+from rmpc_cli.limits import MAX_DATA_FILE_BYTES
 from rmpc_cli.metrics import compute_metrics
 from rmpc_cli.references import build_reference
 from rmpc_cli.references.base import Reference
@@ -100,7 +101,8 @@ def write_outcome(
         write_run_files(stage, run, metrics, rendered)
         if isinstance(resolved.spec.reference, WaypointsRef):
             source = resolved.base_dir / resolved.spec.reference.file
-            shutil.copyfile(source, stage / WAYPOINTS_COPY)
+            # through the bounded reader: a regular file only, never a FIFO or device
+            (stage / WAYPOINTS_COPY).write_bytes(read_bounded(source, MAX_DATA_FILE_BYTES))
         if plots:
             from rmpc_cli.plots import save_run_figures
 
@@ -118,12 +120,25 @@ def run_experiment(
     on_step: ProgressCallback | None = None,
 ) -> Outcome:
     """Resolve, simulate and (unless ``out_root`` is None) write one experiment."""
-    resolved = resolve(spec, base_dir)
+    return run_resolved(resolve(spec, base_dir), out_root, plots=plots, pdf=pdf,
+                        on_step=on_step)
+
+
+def run_resolved(
+    resolved: Resolved,
+    out_root: Path | None,
+    *,
+    plots: bool = True,
+    pdf: bool = False,
+    on_step: ProgressCallback | None = None,
+) -> Outcome:
+    """Simulate an already resolved (and checked) spec and write it unless ``out_root`` is
+    None."""
     run, metrics = execute(resolved, on_step)
     folder = None
     if out_root is not None:
         try:
             folder = write_outcome(resolved, run, metrics, out_root, plots=plots, pdf=pdf)
-        except OSError as exc:
+        except (OSError, FileProblem) as exc:
             raise UserError(f"{out_root}: cannot write results: {exc}") from None
     return Outcome(folder, run, metrics)

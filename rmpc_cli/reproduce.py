@@ -29,12 +29,11 @@ from rmpc_cli.report import (
     to_markdown,
 )
 from rmpc_cli.results import FIGURES_DIR, atomic_write_text, is_complete
-from rmpc_cli.spec import parse_yaml
+from rmpc_cli.spec import Locator, parse_yaml_lines, read_spec_text
 from rmpc_cli.sweep import (
     Plan,
     ProgressFn,
-    SweepParam,
-    dotted_key,
+    block_params,
     execute_plans,
     plan,
     point_label,
@@ -83,24 +82,24 @@ def paper_specs(cwd: Path) -> list[PaperSpec]:
     """``experiments/paper/*.yaml`` under ``cwd``, else the packaged copies (sorted)."""
     folder = cwd / PAPER_DIR
     if folder.is_dir():
-        return [PaperSpec(p.read_text("utf-8"), p.parent, str(p))
+        return [PaperSpec(read_spec_text(p), p.parent, str(p))
                 for p in sorted(folder.glob("*.yaml"))]
     data = resources.files("rmpc_cli").joinpath("data")
     items = sorted((i for i in data.iterdir() if i.name.endswith(".yaml")), key=lambda i: i.name)
     return [PaperSpec(i.read_text("utf-8"), cwd, f"(packaged {i.name})") for i in items]
 
 
-def plan_all(specs: Sequence[PaperSpec], out_root: Path, quick: bool) -> list[Plan]:
+def plan_all(specs: Sequence[PaperSpec], out_root: Path, quick: bool,
+             allowed: Sequence[Path] = ()) -> list[Plan]:
     """Validate every paper spec and expand its sweep block (nothing runs)."""
     plans = []
     cap = QUICK_DURATION_S if quick else None
     for item in specs:
-        data = parse_yaml(item.text, item.source)
-        block = data.get("sweep") or {}
-        params = ([SweepParam(k, dotted_key(k), list(v)) for k, v in block.items()]
-                  if isinstance(block, dict) else [])
+        data, lines = parse_yaml_lines(item.text, item.source)
+        params = block_params(data)
         plans.append(plan(data, item.base_dir, params, out_root, item.source,
-                          duration_cap=cap, is_sweep=bool(params)))
+                          duration_cap=cap, is_sweep=bool(params),
+                          locator=Locator(item.source, lines), allowed=allowed))
     return plans
 
 
@@ -235,9 +234,10 @@ def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
 
 
 def reproduce(cwd: Path, out_root: Path, executor: Executor, *, quick: bool = False,
-              on_progress: ProgressFn | None = None) -> tuple[list[Plan], Path]:
+              on_progress: ProgressFn | None = None,
+              allowed: Sequence[Path] = ()) -> tuple[list[Plan], Path]:
     """Run every paper experiment (sweeps as sweeps) and write the report."""
-    plans = plan_all(paper_specs(cwd), out_root, quick)
+    plans = plan_all(paper_specs(cwd), out_root, quick, allowed)
     execute_plans(plans, out_root, executor, plots=True, on_progress=on_progress)
     for pl in plans:
         if pl.is_sweep:

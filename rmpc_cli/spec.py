@@ -8,9 +8,12 @@ reads a YAML file safely; :func:`resolve` fills the defaults that depend on the 
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import math
 import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -26,6 +29,14 @@ from pydantic import (
 )
 
 from rmpc_cli.errors import SpecError
+from rmpc_cli.files import FileProblem, one_line, read_bounded, short
+from rmpc_cli.limits import (
+    MAX_ECHO_CHARS,
+    MAX_NAME_CHARS,
+    MAX_SPEC_BYTES,
+    MAX_YAML_DEPTH,
+    MAX_YAML_NODES,
+)
 
 
 def _not_bool(value: Any) -> Any:
@@ -264,9 +275,12 @@ class ExperimentSpec(_Block):
     @field_validator("name")
     @classmethod
     def _plain_name(cls, value: str) -> str:
+        if len(value) > MAX_NAME_CHARS:
+            raise ValueError(f"{short(value)} is {len(value)} characters long; the limit is "
+                             f"{MAX_NAME_CHARS}")
         if not NAME_PATTERN.fullmatch(value):
             raise ValueError(
-                f"{value!r} is not a plain folder name (letters, digits, '-' and '_' only)"
+                f"{short(value)} is not a plain folder name (letters, digits, '-' and '_' only)"
             )
         return value
 
@@ -289,20 +303,98 @@ class ExperimentSpec(_Block):
 DEFAULT_DURATION_S = 20.0
 
 
+@dataclass(frozen=True)
+class Locator:
+    """Where each key of a spec came from, for ``file:line: key: message`` lines.
+
+    ``lines`` maps a key path of the file to its 1-based line; ``overrides`` maps a dotted key
+    set from elsewhere (``--set``, a sweep value) to the text naming that place; ``tag`` (a
+    sweep point's values) is appended to every place.
+    """
+
+    source: str
+    lines: dict[tuple[str, ...], int] = field(default_factory=dict)
+    overrides: dict[str, str] = field(default_factory=dict)
+    tag: str = ""
+
+    def where(self, key: str) -> str:
+        """The place that set ``key``: an override, the file's line of its nearest key, or the
+        file."""
+        parts = tuple(key.split(".")) if key else ()
+        best: tuple[int, str] | None = None
+        for other, place in self.overrides.items():
+            sub = tuple(other.split("."))
+            if parts[: len(sub)] == sub and (best is None or len(sub) > best[0]):
+                best = (len(sub), place)
+        if best is not None:
+            place = best[1]
+        else:
+            place = self.source
+            for n in range(len(parts), 0, -1):
+                line = self.lines.get(parts[:n])
+                if line is not None:
+                    place = f"{self.source}:{line}"
+                    break
+        return f"{place} [{self.tag}]" if self.tag else place
+
+    def problem(self, key: str, message: str) -> str:
+        """One message line: ``place: key: message``."""
+        return f"{self.where(key)}: {key}: {message}"
+
+    def adopt(self, line: str, default_key: str) -> str:
+        """Place a problem line that starts ``key: message`` (or has no key: ``default_key``)."""
+        match = _KEY_PREFIX.match(line)
+        if match and match[1].split(".")[0] in ExperimentSpec.model_fields:
+            return self.problem(match[1], match[2])
+        return self.problem(default_key, line)
+
+
+_KEY_PREFIX = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z0-9_]+)*): (.*)$", re.DOTALL)
+
+
+class _NodeError(yaml.constructor.ConstructorError):
+    """A YAML node could not be constructed; carries the node, to name its key."""
+
+    def __init__(self, node: yaml.Node, problem: str) -> None:
+        super().__init__(None, None, problem, node.start_mark)
+        self.node = node
+
+
+def _tag_name(tag: str) -> str:
+    prefix = "tag:yaml.org,2002:"
+    return "!!" + tag[len(prefix):] if tag.startswith(prefix) else tag
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """Safe loader that rejects duplicate mapping keys (PyYAML silently keeps the last)."""
+    """Safe loader that rejects duplicate mapping keys (PyYAML silently keeps the last) and
+    turns a value its tag cannot build (``!!int 'abc'``) into an error naming the node."""
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        try:
+            return super().construct_object(node, deep=deep)
+        except yaml.YAMLError:
+            raise
+        except (ValueError, TypeError, AttributeError, ArithmeticError, LookupError) as exc:
+            value = short(node.value) if isinstance(node, yaml.ScalarNode) else "a collection"
+            raise _NodeError(node, f"{value} is not a valid {_tag_name(node.tag)} value"
+                             f" ({type(exc).__name__})") from None
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
     seen: set[Any] = set()
     for key_node, _ in node.value:
         key = loader.construct_object(key_node)
-        if key in seen:
+        try:
+            duplicate = key in seen
+            seen.add(key)
+        except TypeError:
+            raise _NodeError(key_node, f"a key must be a plain value, not a "
+                             f"{type(key).__name__}") from None
+        if duplicate:
             mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r}", mark
+                None, None, f"duplicate key {short(key)}", mark
             )
-        seen.add(key)
     return loader.construct_mapping(node)
 
 
@@ -311,39 +403,121 @@ _UniqueKeyLoader.add_constructor(
 )
 
 
-def _key_lines(text: str) -> dict[tuple[str, ...], int]:
-    """Map each key path of a YAML document to its 1-based line, for error messages."""
+def _check_events(text: str, source: str) -> None:
+    """Refuse nesting deeper than MAX_YAML_DEPTH or more than MAX_YAML_NODES nodes, from the
+    parser's events (the parser does not recurse; composing a deep document would)."""
+    depth = 0
+    for count, event in enumerate(yaml.parse(text, Loader=yaml.SafeLoader), start=1):
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_YAML_DEPTH:
+                line = event.start_mark.line + 1 if event.start_mark else 0
+                raise SpecError(f"{source}:{line}: YAML error: nested deeper than "
+                                f"{MAX_YAML_DEPTH} levels (the limit)")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+        if count > MAX_YAML_NODES:
+            line = event.start_mark.line + 1 if event.start_mark else 0
+            raise SpecError(f"{source}:{line}: YAML error: more than {MAX_YAML_NODES} nodes "
+                            "(the limit)")
+
+
+def _measure(root: yaml.Node, source: str) -> tuple[dict[int, str], dict[tuple[str, ...], int]]:
+    """Count the nodes and the depth of ``root`` with aliases expanded, refusing recursive
+    aliases and anything over the limits; return each node's dotted key and each key's line."""
+    memo: dict[int, tuple[int, int]] = {}  # id(node) -> (nodes, depth) expanded
+    active: set[int] = set()
+    keys: dict[int, str] = {}
     lines: dict[tuple[str, ...], int] = {}
+
+    def fail(node: yaml.Node, path: tuple[str, ...], what: str) -> SpecError:
+        key = ".".join(path) or "(top level)"
+        return SpecError(f"{source}:{node.start_mark.line + 1}: {key}: {what}")
+
+    def visit(node: yaml.Node, path: tuple[str, ...], level: int) -> tuple[int, int]:
+        nid = id(node)
+        keys.setdefault(nid, ".".join(path) or "(top level)")
+        if nid in active:
+            raise fail(node, path, "recursive alias (an anchor used inside itself)")
+        if nid in memo:
+            nodes, depth = memo[nid]
+        elif isinstance(node, yaml.ScalarNode):
+            nodes, depth = 1, 0
+        else:
+            active.add(nid)
+            nodes, depth = 1, 0
+            children: list[tuple[yaml.Node, tuple[str, ...]]] = []
+            if isinstance(node, yaml.MappingNode):
+                for key_node, value_node in node.value:
+                    sub = (*path, str(key_node.value) if isinstance(key_node, yaml.ScalarNode)
+                           else "?")
+                    lines.setdefault(sub, key_node.start_mark.line + 1)
+                    children += [(key_node, sub), (value_node, sub)]
+            else:
+                children = [(child, (*path, str(i))) for i, child in enumerate(node.value)]
+            for child, sub in children:
+                n, d = visit(child, sub, level + 1)
+                nodes += n
+                depth = max(depth, d + 1)
+                if nodes > MAX_YAML_NODES:
+                    raise fail(node, path, f"more than {MAX_YAML_NODES} YAML nodes with aliases"
+                               " expanded (the limit)")
+            active.discard(nid)
+            memo[nid] = (nodes, depth)
+        if level + depth > MAX_YAML_DEPTH:
+            raise fail(node, path, f"nested deeper than {MAX_YAML_DEPTH} levels with aliases "
+                       "expanded (the limit)")
+        return nodes, depth
+
+    visit(root, (), 0)
+    return keys, lines
+
+
+def load_yaml(text: str, source: str) -> tuple[Any, dict[tuple[str, ...], int]]:
+    """Parse YAML text safely within the limits: ``(value, line of each key path)``.
+
+    Raises
+    ------
+    SpecError
+        One line: a syntax error (file:line:column), a tag that builds objects, a value its
+        tag cannot build, a duplicate or unhashable key, a recursive alias, or a document
+        over :data:`~rmpc_cli.limits.MAX_YAML_NODES` / :data:`~rmpc_cli.limits.MAX_YAML_DEPTH`.
+    """
+    keys: dict[int, str] = {}
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError:
-        return lines
-
-    def walk(node: yaml.Node, path: tuple[str, ...]) -> None:
-        if isinstance(node, yaml.MappingNode):
-            for key_node, value_node in node.value:
-                sub = (*path, str(key_node.value))
-                lines[sub] = key_node.start_mark.line + 1
-                walk(value_node, sub)
-
-    if root is not None:
-        walk(root, ())
-    return lines
-
-
-def parse_yaml(text: str, source: str) -> dict[str, Any]:
-    """Parse YAML text safely into a mapping, raising :class:`SpecError` on any problem."""
-    try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)
+        _check_events(text, source)
+        loader = _UniqueKeyLoader(text)
+        try:
+            node = loader.get_single_node()
+            if node is None:
+                return None, {}
+            keys, lines = _measure(node, source)
+            data = loader.construct_document(node)
+        finally:
+            loader.dispose()
+    except _NodeError as exc:
+        mark = exc.problem_mark
+        line = f":{mark.line + 1}" if mark else ""
+        raise SpecError(f"{source}{line}: {keys.get(id(exc.node), '(top level)')}: "
+                        f"{exc.problem}") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark else source
-        what = exc.problem or exc.context or "invalid YAML"
+        what = one_line(str(exc.problem or exc.context or "invalid YAML"), 4 * MAX_ECHO_CHARS)
         if "could not determine a constructor" in str(exc):
             what = f"{what} (only plain YAML is allowed: tags that build objects are refused)"
         raise SpecError(f"{where}: YAML error: {what}") from None
     except yaml.YAMLError as exc:
-        raise SpecError(f"{source}: YAML error: {exc}") from None
+        raise SpecError(f"{source}: YAML error: {one_line(str(exc), 4 * MAX_ECHO_CHARS)}"
+                        ) from None
+    except RecursionError:  # never expected within the depth limit; still bad input
+        raise SpecError(f"{source}: YAML error: nested too deeply") from None
+    return data, lines
+
+
+def parse_yaml_lines(text: str, source: str) -> tuple[dict[str, Any], dict[tuple[str, ...], int]]:
+    """Parse a spec's YAML text into a mapping and the line of each key path."""
+    data, lines = load_yaml(text, source)
     if data is None:
         raise SpecError(f"{source}: the file is empty; expected a mapping with name, controller"
                         " and reference")
@@ -351,7 +525,12 @@ def parse_yaml(text: str, source: str) -> dict[str, Any]:
         raise SpecError(
             f"{source}: the top level must be a mapping of keys, not a {type(data).__name__}"
         )
-    return data
+    return data, lines
+
+
+def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    """Parse YAML text safely into a mapping, raising :class:`SpecError` on any problem."""
+    return parse_yaml_lines(text, source)[0]
 
 
 def _suggest(model: type[BaseModel], key: str) -> str:
@@ -367,15 +546,15 @@ def _model_at(loc: tuple[str | int, ...], data: dict[str, Any]) -> type[BaseMode
     for part in loc:
         if model is ExperimentSpec and part == "reference":
             shape = node.get("reference", {}).get("shape") if isinstance(node, dict) else None
-            sub = REFERENCE_MODELS.get(str(shape))
+            sub = REFERENCE_MODELS.get(str(shape)) if isinstance(shape, str) else None
             if sub is None:
                 return None
             model, node = sub, node.get("reference")
             continue
-        field = model.model_fields.get(str(part))
-        if field is None:
+        field_ = model.model_fields.get(str(part))
+        if field_ is None:
             return None
-        annotation = field.annotation
+        annotation = field_.annotation
         candidates = [a for a in getattr(annotation, "__args__", (annotation,))
                       if isinstance(a, type) and issubclass(a, BaseModel)]
         if not candidates:
@@ -397,16 +576,12 @@ REFERENCE_MODELS: dict[str, type[_Ref]] = {
 }
 
 
-def _format_errors(
-    exc: ValidationError, data: dict[str, Any], source: str, lines: dict[tuple[str, ...], int]
-) -> list[str]:
+def _format_errors(exc: ValidationError, data: dict[str, Any], locator: Locator) -> list[str]:
     problems = []
     for err in exc.errors():
         loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p in REFERENCE_MODELS
                                                    and err["loc"][:1] == ("reference",)))
         key = ".".join(str(p) for p in loc) or "(top level)"
-        line = lines.get(tuple(str(p) for p in loc))
-        where = f"{source}:{line}" if line else source
         kind = err["type"]
         if kind == "extra_forbidden":
             owner = _model_at(loc[:-1], data)
@@ -415,55 +590,67 @@ def _format_errors(
         elif kind == "missing":
             msg = "required key is missing"
         elif kind == "union_tag_invalid":
-            msg = (f"unknown reference shape {err['input'].get('shape')!r}; choose one of "
+            shape = err["input"].get("shape") if isinstance(err["input"], dict) else None
+            msg = (f"unknown reference shape {short(shape)}; choose one of "
                    + ", ".join(REFERENCE_MODELS))
             key = f"{key}.shape"
-            line = lines.get((*(str(p) for p in loc), "shape"), line)
-            where = f"{source}:{line}" if line else source
         elif kind == "union_tag_not_found":
             msg = "required key 'shape' is missing (one of " + ", ".join(REFERENCE_MODELS) + ")"
             key = f"{key}.shape"
         elif kind == "literal_error":
-            msg = f"{err['input']!r} is not allowed; {err['msg'].lower()}"
+            msg = f"{short(err['input'])} is not allowed; {err['msg'].lower()}"
         else:
             msg = err["msg"]
             if msg.startswith("Value error, "):
                 msg = msg[len("Value error, "):]
             if msg.startswith(FIELD_TAG):
-                field, _, msg = msg[len(FIELD_TAG):].partition(": ")
-                loc = (*loc, field)
-                key = ".".join(str(p) for p in loc)
-                line = lines.get(tuple(str(p) for p in loc)) or line
-                where = f"{source}:{line}" if line else source
+                field_, _, msg = msg[len(FIELD_TAG):].partition(": ")
+                key = ".".join((*(str(p) for p in loc), field_))
             if kind not in ("value_error",) and "input" in err and not isinstance(
                 err["input"], dict
             ):
-                msg = f"{msg} (got {err['input']!r})"
-        problems.append(f"{where}: {key}: {msg}")
+                msg = f"{msg} (got {short(err['input'])})"
+        problems.append(locator.problem(key, one_line(msg, 4 * MAX_ECHO_CHARS)))
     return problems
 
 
 def validate_data(
-    data: dict[str, Any], source: str = "<spec>", text: str | None = None
+    data: dict[str, Any], source: str = "<spec>", text: str | None = None,
+    locator: Locator | None = None,
 ) -> ExperimentSpec:
-    """Validate a parsed mapping into an :class:`ExperimentSpec` or raise :class:`SpecError`."""
-    lines = _key_lines(text) if text is not None else {}
+    """Validate a parsed mapping into an :class:`ExperimentSpec` or raise :class:`SpecError`.
+
+    Problems are placed by ``locator``, else by ``source`` and the key lines of ``text``.
+    """
+    if locator is None:
+        lines = {}
+        if text is not None:
+            with contextlib.suppress(SpecError):
+                lines = load_yaml(text, source)[1]
+        locator = Locator(source, lines)
     try:
         return ExperimentSpec.model_validate(data)
     except ValidationError as exc:
-        raise SpecError(_format_errors(exc, data, source, lines)) from None
+        raise SpecError(_format_errors(exc, data, locator)) from None
+    except RecursionError:
+        raise SpecError(locator.problem("(top level)", "nested too deeply")) from None
+
+
+def read_spec_text(path: Path) -> str:
+    """The text of a spec file: a regular UTF-8 file within MAX_SPEC_BYTES (docs/limits.md)."""
+    try:
+        raw = read_bounded(path, MAX_SPEC_BYTES)
+    except FileProblem as exc:
+        raise SpecError(f"{path}: {exc.reason}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"{path}: cannot read: not UTF-8 text (byte {exc.start})") from None
 
 
 def read_spec_file(path: Path) -> tuple[dict[str, Any], str]:
     """Read and parse a spec file, returning ``(mapping, text)``."""
-    if not path.exists():
-        raise SpecError(f"{path}: no such file")
-    if path.is_dir():
-        raise SpecError(f"{path}: is a folder, not a spec file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(f"{path}: cannot read: {exc}") from None
+    text = read_spec_text(path)
     return parse_yaml(text, str(path)), text
 
 
@@ -473,13 +660,38 @@ def parse_override(item: str) -> tuple[str, Any]:
     key = key.strip()
     if not sep or not key or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*",
                                                  key):
-        raise SpecError(f"--set {item!r}: expected KEY=VALUE with a dotted key, e.g. "
+        raise SpecError(f"--set {short(item)}: expected KEY=VALUE with a dotted key, e.g. "
                         "controller.alpha=2.8")
+    if not raw.strip():
+        return key, ""
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
+        value, _ = load_yaml(raw, f"--set {short(item)}")
+    except SpecError as exc:
+        if "YAML error: " in exc.problems[0] and "limit" not in exc.problems[0]:
+            return key, raw  # not YAML: the text itself (validation then judges it)
+        raise SpecError(f"--set {short(item)}: {key}: "
+                        + exc.problems[0].partition(": ")[2]) from None
     return key, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]
+                    ) -> tuple[dict[str, Any], dict[str, str]]:
+    """Apply ``--set`` items to ``data``: ``(new data, dotted key -> "--set ITEM")``.
+
+    Raises
+    ------
+    SpecError
+        A malformed item, or a key given twice.
+    """
+    places: dict[str, str] = {}
+    for item in overrides:
+        key, value = parse_override(item)
+        if key in places:
+            raise SpecError(f"--set {one_line(item, MAX_ECHO_CHARS)}: {key}: given twice "
+                            f"(also {places[key]})")
+        data = set_dotted(data, key, value)
+        places[key] = f"--set {one_line(item, MAX_ECHO_CHARS)}"
+    return data, places
 
 
 def set_dotted(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
@@ -506,13 +718,18 @@ def get_dotted(data: dict[str, Any], key: str) -> Any:
     return node
 
 
+def load_data(path: Path, overrides: Sequence[str] = ()) -> tuple[dict[str, Any], Locator]:
+    """Read a spec file and apply ``--set`` items: the mapping and where each key came from."""
+    text = read_spec_text(path)
+    data, lines = parse_yaml_lines(text, str(path))
+    data, places = apply_overrides(data, overrides)
+    return data, Locator(str(path), lines, places)
+
+
 def load_spec(path: Path, overrides: list[str] | tuple[str, ...] = ()) -> ExperimentSpec:
     """Load, override (``--set`` items) and validate a spec file."""
-    data, text = read_spec_file(path)
-    for item in overrides:
-        key, value = parse_override(item)
-        data = set_dotted(data, key, value)
-    return validate_data(data, str(path), text if not overrides else None)
+    data, locator = load_data(path, overrides)
+    return validate_data(data, locator=locator)
 
 
 def spec_to_data(spec: ExperimentSpec) -> dict[str, Any]:

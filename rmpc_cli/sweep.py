@@ -29,7 +29,9 @@ import yaml
 
 from rmpc_cli.errors import SpecError, UserError
 from rmpc_cli.executors import Executor, Task
-from rmpc_cli.experiment import Resolved, resolve, write_outcome
+from rmpc_cli.experiment import Resolved, write_outcome
+from rmpc_cli.files import FileProblem, one_line, short
+from rmpc_cli.limits import MAX_ECHO_CHARS, MAX_SWEEP_RUNS
 from rmpc_cli.metrics import METRIC_KEYS
 from rmpc_cli.results import (
     FIGURES_DIR,
@@ -41,12 +43,13 @@ from rmpc_cli.results import (
 )
 from rmpc_cli.run import Run
 from rmpc_cli.spec import (
-    parse_yaml,
-    read_spec_file,
+    Locator,
+    load_data,
+    parse_yaml_lines,
     set_dotted,
     spec_to_data,
-    validate_data,
 )
+from rmpc_cli.validation import check, check_grid_size
 
 #: sweep parameter aliases (SPEC.md section 9)
 ALIASES = {
@@ -87,44 +90,57 @@ def _scalar(text: str) -> Any:
     return text
 
 
-def parse_values(text: str) -> list[Any]:
+def parse_values(text: str, limit: int | None = None) -> list[Any]:
     """Parse a ``--values`` argument.
 
     ``0.5,1,2.8`` is a list (integral text gives ints, other numbers floats, anything else
     stays a string, e.g. model names); ``a:b`` the integers a..b inclusive; ``a:b:n`` n
     evenly spaced values from a to b inclusive (ints when a, b and every step are integral).
+    More than ``limit`` values (default MAX_SWEEP_RUNS) is refused before they are made.
 
     Raises
     ------
     UserError
-        On an empty item or a malformed range.
+        On an empty item, a malformed range or too many values.
     """
+    limit = MAX_SWEEP_RUNS if limit is None else limit
+    shown = short(text)
     text = text.strip()
+    too_many = (f"--values {shown}: more than {limit} values (the grid limit; raise it with "
+                "--max-runs N)")
     if ":" in text and "," not in text:
         parts = [p.strip() for p in text.split(":")]
         if len(parts) == 2:
             if not all(_INT.match(p) for p in parts):
-                raise UserError(f"--values {text!r}: a:b needs integers (a:b:n for floats)")
+                raise UserError(f"--values {shown}: a:b needs integers (a:b:n for floats)")
             a, b = int(parts[0]), int(parts[1])
             if a > b:
-                raise UserError(f"--values {text!r}: a:b needs a <= b")
+                raise UserError(f"--values {shown}: a:b needs a <= b")
+            if b - a + 1 > limit:
+                raise UserError(too_many)
             return list(range(a, b + 1))
         if len(parts) == 3:
             if not (_NUMBER.match(parts[0]) and _NUMBER.match(parts[1])
                     and _INT.match(parts[2])):
-                raise UserError(f"--values {text!r}: a:b:n needs numbers a, b and a count n")
+                raise UserError(f"--values {shown}: a:b:n needs numbers a, b and a count n")
             n = int(parts[2])
+            if n > limit:
+                raise UserError(too_many)
             if n < 1 or (n == 1 and float(parts[0]) != float(parts[1])):
-                raise UserError(f"--values {text!r}: n must be at least 2 (or 1 with a == b)")
+                raise UserError(f"--values {shown}: n must be at least 2 (or 1 with a == b)")
             lo, hi = float(parts[0]), float(parts[1])
+            if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(hi - lo)):
+                raise UserError(f"--values {shown}: a:b:n needs finite numbers")
             values = [float(v) for v in np.linspace(lo, hi, n)]
             integral = (_INT.match(parts[0]) and _INT.match(parts[1])
                         and (n == 1 or (int(parts[1]) - int(parts[0])) % (n - 1) == 0))
             return [round(v) for v in values] if integral else values
-        raise UserError(f"--values {text!r}: expected a list 0.5,1,2.8, a:b or a:b:n")
+        raise UserError(f"--values {shown}: expected a list 0.5,1,2.8, a:b or a:b:n")
     items = text.split(",")
+    if len(items) > limit:
+        raise UserError(too_many)
     if any(not item.strip() for item in items):
-        raise UserError(f"--values {text!r}: empty item in the list")
+        raise UserError(f"--values {shown}: empty item in the list")
     return [_scalar(item) for item in items]
 
 
@@ -135,10 +151,13 @@ class SweepParam:
     name: str
     key: str
     values: list[Any]
+    #: where the values came from, for messages ("--values TEXT"; "" for the spec's block)
+    origin: str = ""
 
 
 def build_params(params: Sequence[str], values: Sequence[str] | None,
-                 sweep_block: dict[str, list[Any]], source: str) -> list[SweepParam]:
+                 sweep_block: dict[str, list[Any]], source: str,
+                 max_runs: int | None = None) -> list[SweepParam]:
     """Pair each PARAM with its values: from ``--values`` (in order) or the spec's block."""
     if len(set(map(dotted_key, params))) != len(params):
         raise UserError(f"sweep parameters {list(params)}: a parameter is given twice")
@@ -146,17 +165,32 @@ def build_params(params: Sequence[str], values: Sequence[str] | None,
         if len(values) != len(params):
             raise UserError(f"--values: given {len(values)} times for {len(params)} "
                             f"parameter(s); give it once per PARAM, in order")
-        return [SweepParam(p, dotted_key(p), parse_values(v))
+        return [SweepParam(p, dotted_key(p), parse_values(v, max_runs),
+                           f"--values {one_line(v, MAX_ECHO_CHARS)}")
                 for p, v in zip(params, values, strict=True)]
     out = []
     for param in params:
         key = dotted_key(param)
-        found = [v for k, v in sweep_block.items() if dotted_key(k) == key]
+        found = [(k, v) for k, v in sweep_block.items() if dotted_key(str(k)) == key]
         if not found:
-            raise UserError(f"{source}: sweep.{param}: no values for {param!r} (give "
+            raise UserError(f"{source}: sweep.{short(param)}: no values for {short(param)} (give "
                             f"--values or a 'sweep: {{{param}: [...]}}' block in the spec)")
-        out.append(SweepParam(param, key, list(found[0])))
+        out.append(SweepParam(param, key, _as_list(found[0][1]), f"sweep.{found[0][0]}"))
     return out
+
+
+def _as_list(values: Any) -> list[Any]:
+    # not a list: kept as one value; validating the point's ``sweep`` block then reports it
+    return list(values) if isinstance(values, list) else [values]
+
+
+def block_params(data: dict[str, Any]) -> list[SweepParam]:
+    """The parameters of a spec's own ``sweep:`` block, a grid in block order."""
+    block = data.get("sweep")
+    if not isinstance(block, dict):
+        return []
+    return [SweepParam(str(k), dotted_key(str(k)), _as_list(v), f"sweep.{k}")
+            for k, v in block.items()]
 
 
 # --------------------------------------------------------------------------- planning
@@ -193,11 +227,18 @@ def default_spec_text() -> str:
 
 def load_base(spec: Path | None) -> tuple[dict[str, Any], Path, str]:
     """The base spec mapping, its folder and its name for messages."""
+    data, base_dir, locator = load_base_located(spec)
+    return data, base_dir, locator.source
+
+
+def load_base_located(spec: Path | None) -> tuple[dict[str, Any], Path, Locator]:
+    """The base spec mapping, its folder and where its keys are (for messages)."""
     if spec is None:
         source = f"(packaged {DEFAULT_SPEC})"
-        return parse_yaml(default_spec_text(), source), Path.cwd(), source
-    data, _ = read_spec_file(spec)
-    return data, spec.parent, str(spec)
+        data, lines = parse_yaml_lines(default_spec_text(), source)
+        return data, Path.cwd(), Locator(source, lines)
+    data, locator = load_data(spec)
+    return data, spec.parent, locator
 
 
 def _label_text(value: Any) -> str:
@@ -209,45 +250,77 @@ def point_label(labels: dict[str, Any]) -> str:
     return ", ".join(f"{k}={_label_text(v)}" for k, v in labels.items())
 
 
+def _origin_place(origin: str, base: Locator) -> str:
+    if origin.startswith("sweep."):  # the block's key, itself maybe dotted
+        line = base.lines.get(("sweep", origin[len("sweep."):]))
+        return f"{base.source}:{line}" if line else base.where("sweep")
+    return origin or base.source
+
+
 def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out_root: Path,
-         source: str, duration_cap: float | None = None, is_sweep: bool = True) -> Plan:
-    """Expand the grid (cartesian product, first PARAM slowest) and validate every point.
+         source: str, duration_cap: float | None = None, is_sweep: bool = True, *,
+         locator: Locator | None = None, allowed: Sequence[Path] = (),
+         max_runs: int | None = None) -> Plan:
+    """Expand the grid (cartesian product, first PARAM slowest) and validate every point
+    completely (:func:`rmpc_cli.validation.check_point`), after checking the grid's size.
 
     Raises
     ------
     SpecError
-        One line per bad point (its values and the problem); nothing has run.
+        One line per problem (the point's values appended to its place); nothing has run.
     """
-    problems: list[str] = []
+    base = locator or Locator(source)
+    check_grid_size([len(p.values) for p in params], max_runs, source)
+    problems: dict[str, str] = {}
     points: list[Point] = []
     combos = itertools.product(*(p.values for p in params)) if params else [()]
+    places = {p.key: _origin_place(p.origin, base) for p in params}
     for index, combo in enumerate(combos):
         labels = {p.name: v for p, v in zip(params, combo, strict=True)}
         swept = {p.key: v for p, v in zip(params, combo, strict=True)}
         point_data = data
         for key, value in swept.items():
             point_data = set_dotted(point_data, key, value)
-        where = f"{source} [{point_label(labels)}]" if labels else source
+        tag = one_line(point_label(labels), 2 * MAX_ECHO_CHARS) if labels else ""
+        here = Locator(base.source, base.lines, {**base.overrides, **places}, tag)
         try:
-            spec = validate_data(point_data, where)
-            resolved = resolve(spec, base_dir)
+            spec, resolved = check(point_data, base_dir, here, allowed)
             duration = resolved.spec.simulation.duration
             if duration_cap is not None and duration is not None and duration > duration_cap:
                 point_data = set_dotted(point_data, "simulation.duration", duration_cap)
-                spec = validate_data(point_data, where)
-                resolved = resolve(spec, base_dir)
+                here.overrides["simulation.duration"] = "--quick"
+                spec, resolved = check(point_data, base_dir, here, allowed)
         except UserError as exc:
-            problems.extend(line if line.startswith(where) else f"{where}: {line}"
-                            for line in exc.problems)
+            for line in exc.problems:  # a problem every point shares is shown once
+                problems.setdefault(line.replace(f" [{tag}]", "", 1) if tag else line, line)
             continue
         folder = out_root / spec.name / run_id(resolved.data, swept or None)
         points.append(Point(index, labels, swept, spec_to_data(spec), resolved, folder))
     if problems:
-        raise SpecError(problems)
+        raise SpecError(list(problems.values()))
     names = {p.resolved.spec.name for p in points}
     if len(names) > 1:
         raise SpecError(f"{source}: sweeping 'name' is not supported (got {sorted(names)})")
     return Plan(names.pop(), list(params), points, base_dir, is_sweep)
+
+
+def check_spec(path: Path, overrides: Sequence[str] = (), allowed: Sequence[Path] = (),
+               max_runs: int | None = None) -> Resolved:
+    """Every check of ``rmpc validate`` and ``rmpc run``: the spec with its ``--set`` items,
+    then every point of its own ``sweep:`` block (what ``rmpc sweep`` would run).
+
+    Raises
+    ------
+    SpecError
+        One line per problem; nothing has run.
+    """
+    data, locator = load_data(path, overrides)
+    _, resolved = check(data, path.parent, locator, allowed)
+    params = block_params(data)
+    if params:
+        plan(data, path.parent, params, Path(), locator.source, locator=locator,
+             allowed=allowed, max_runs=max_runs)
+    return resolved
 
 
 # --------------------------------------------------------------------------- execution
@@ -318,7 +391,7 @@ def _write(point: Point, run: Run, metrics: dict[str, Any], figures: dict[str, b
                                rendered=files or None)
         if figures:
             _write_figures(folder, figures)
-    except OSError as exc:
+    except (OSError, FileProblem) as exc:
         raise UserError(f"{out_root}: cannot write results: {exc}") from None
 
 

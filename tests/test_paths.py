@@ -267,9 +267,9 @@ def test_load_waypoints_reads_x_y_in_any_order(tmp_path: pathlib.Path) -> None:
     ("", "empty"),
     ("a,y\n0,0\n1,1\n", "no 'x' column"),
     ("x,z\n0,0\n1,1\n", "no 'y' column"),
-    ("x,y\n0,0\n1,abc\n2,2\n", "line 3: y value 'abc'"),
-    ("x,y\n0,0\n1,nan\n", "line 3: y value 'nan'"),
-    ("x,y\n0,0\n1\n", "line 3: y value ''"),
+    ("x,y\n0,0\n1,abc\n2,2\n", "line 3: y value is not a finite number"),
+    ("x,y\n0,0\n1,nan\n", "line 3: y value is not a finite number"),
+    ("x,y\n0,0\n1\n", "line 3: y value is missing"),
     ("x,y\n0,0\n", "at least two distinct points"),
     ("x,y\n1,2\n1,2\n1,2\n", "at least two distinct points"),
 ])

@@ -37,8 +37,9 @@ def write(tmp_path: Path, text: str, name: str = "spec.yaml") -> Path:
     return path
 
 
-def bad_run(tmp_path: Path, path: Path, *args: str) -> str:
-    """Run ``rmpc run`` on a bad spec; check exit 2, one line, no traceback, no output dir."""
+def bad_run(tmp_path: Path, path: Path, *args: str, place: str | None = None) -> str:
+    """Run ``rmpc run`` on a bad spec; check exit 2, one line, no traceback, no output dir;
+    the line starts with ``place`` (default: the spec file)."""
     out = tmp_path / "out"
     res = runner.invoke(app, ["run", str(path), "--out", str(out), "--no-plots", *args])
     assert res.exit_code == 2, res.output
@@ -47,7 +48,7 @@ def bad_run(tmp_path: Path, path: Path, *args: str) -> str:
     assert res.stdout.strip() == ""
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, lines
-    assert lines[0].startswith(f"error: {path}")
+    assert lines[0].startswith(f"error: {path if place is None else place}")
     return lines[0]
 
 
@@ -317,8 +318,8 @@ def test_bad_set_syntax(tmp_path: Path, item: str) -> None:
 def test_set_value_is_validated_like_the_file(tmp_path: Path, item: str, key: str,
                                               fragment: str) -> None:
     path = write(tmp_path, MINIMAL)
-    line = bad_run(tmp_path, path, "--set", item)
-    assert line.startswith(f"error: {path}: {key}: "), line
+    # the line names the --set item, not the file (the key is not in the file)
+    line = bad_run(tmp_path, path, "--set", item, place=f"--set {item}: {key}: ")
     assert fragment in line
 
 

@@ -31,6 +31,8 @@ from numpy.typing import ArrayLike
 from scipy import interpolate
 
 from rmpc_cli.errors import ReferenceDataError
+from rmpc_cli.files import FileProblem, read_bounded
+from rmpc_cli.limits import MAX_CSV_FIELD_CHARS, MAX_DATA_FILE_BYTES
 from rmpc_cli.references.base import Drawing, ErrorSample, FloatArray, Window, unwrap_near
 from rmpc_cli.references.pathkernel import PathKernel, WindowPlan
 
@@ -583,7 +585,10 @@ def track(ds: float = DEFAULT_DS) -> Path:
 def load_waypoints(file: pathlib.Path) -> FloatArray:
     """Read waypoints from a CSV file with a header naming (at least) columns ``x`` and ``y``.
 
-    Other columns are allowed, in any order; blank lines are skipped; values are in m.
+    Other columns are allowed, in any order; blank lines are skipped; values are in m. The
+    file must be a regular file within :data:`rmpc_cli.limits.MAX_DATA_FILE_BYTES`, every
+    field within :data:`rmpc_cli.limits.MAX_CSV_FIELD_CHARS` (see docs/limits.md). No message
+    quotes the file's content.
 
     Parameters
     ----------
@@ -598,26 +603,43 @@ def load_waypoints(file: pathlib.Path) -> FloatArray:
     Raises
     ------
     ReferenceDataError
-        One line naming the file: missing or unreadable file, no ``x`` or ``y`` column, a
-        non-numeric or non-finite value (naming its line), fewer than two distinct points.
+        One line naming the file: missing, unreadable, not a regular file or too large; no
+        ``x`` or ``y`` column; a field too long; a non-numeric or non-finite value (naming its
+        line); fewer than two distinct points.
     """
-    if not file.is_file():
-        raise ReferenceDataError(f"waypoints file {file}: not found")
     try:
-        text = file.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ReferenceDataError(f"waypoints file {file}: cannot read it ({reason})") from exc
-    rows = [(n, row) for n, row in enumerate(csv.reader(text.splitlines()), start=1)
-            if any(cell.strip() for cell in row)]
+        raw = read_bounded(file, MAX_DATA_FILE_BYTES)
+    except FileProblem as exc:
+        reason = "not found" if exc.reason == "no such file" else exc.reason
+        raise ReferenceDataError(f"waypoints file {file}: {reason}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ReferenceDataError(f"waypoints file {file}: cannot read it (not UTF-8 text at "
+                                 f"byte {exc.start})") from None
+    rows = []
+    reader = csv.reader(text.splitlines())
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error:
+            raise ReferenceDataError(f"waypoints file {file}, line {reader.line_num}: not valid"
+                                     " CSV (a field too long or a stray quote)") from None
+        if any(len(cell) > MAX_CSV_FIELD_CHARS for cell in row):
+            raise ReferenceDataError(f"waypoints file {file}, line {reader.line_num}: a field "
+                                     f"is longer than {MAX_CSV_FIELD_CHARS} characters")
+        if any(cell.strip() for cell in row):
+            rows.append((reader.line_num, row))
     if not rows:
         raise ReferenceDataError(f"waypoints file {file}: empty (need a header with x,y)")
     header = [cell.strip().lower() for cell in rows[0][1]]
     cols = []
     for name in ("x", "y"):
         if name not in header:
-            raise ReferenceDataError(f"waypoints file {file}: no '{name}' column in header "
-                                     f"{','.join(header)!r}")
+            raise ReferenceDataError(f"waypoints file {file}: no '{name}' column in the header"
+                                     f" (line {rows[0][0]}, {len(header)} columns)")
         cols.append(header.index(name))
     pts = np.array([_parse_row(file, n, row, cols) for n, row in rows[1:]], dtype=float)
     pts = pts.reshape(-1, 2)
@@ -636,8 +658,9 @@ def _parse_row(file: pathlib.Path, line: int, row: list[str], cols: list[int]) -
         except ValueError:
             value = math.nan
         if not math.isfinite(value):
-            raise ReferenceDataError(f"waypoints file {file}, line {line}: {name} value "
-                                     f"{cell!r} is not a finite number")
+            what = "missing" if not cell else "not a finite number"
+            raise ReferenceDataError(f"waypoints file {file}, line {line}: {name} value is "
+                                     f"{what}")
         values.append(value)
     return values
 
