@@ -25,6 +25,14 @@ MAX_YAML_DEPTH = 50
 #: Most control steps in one run: ``round(duration / ts)``.
 MAX_STEPS = 1_000_000
 
+#: Largest magnitude of any real number in a spec (SI units: m, s, rad, m/s, weights): far
+#: beyond any vehicle, and small enough that squares and sums over MAX_STEPS stay finite.
+MAX_MAGNITUDE = 1e6
+
+#: Smallest value of a strictly positive real key (lengths, speed, ts, scales): smaller ones
+#: divide the model into overflow.
+MIN_POSITIVE = 1e-6
+
 #: Most points in one sweep grid, unless ``rmpc sweep --max-runs N`` raises it.
 MAX_SWEEP_RUNS = 10_000
 
@@ -45,6 +53,8 @@ TABLE: dict[str, tuple[object, str]] = {
     "MAX_YAML_NODES": (MAX_YAML_NODES, "YAML nodes in a spec, aliases expanded"),
     "MAX_YAML_DEPTH": (MAX_YAML_DEPTH, "YAML nesting depth, aliases expanded"),
     "MAX_STEPS": (MAX_STEPS, "control steps per run, round(duration / ts)"),
+    "MAX_MAGNITUDE": (MAX_MAGNITUDE, "|value| of any real number in a spec"),
+    "MIN_POSITIVE": (MIN_POSITIVE, "smallest value of a key that must be > 0"),
     "MAX_SWEEP_RUNS": (MAX_SWEEP_RUNS, "points per sweep grid (rmpc sweep --max-runs raises it)"),
     "MAX_NAME_CHARS": (MAX_NAME_CHARS, "length of name [chars]"),
     "MAX_ECHO_CHARS": (MAX_ECHO_CHARS, "longest value echoed in a message [chars]"),

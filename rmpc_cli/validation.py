@@ -3,7 +3,9 @@
 :func:`check_point` takes a parsed spec mapping (one sweep point, or the spec itself) and does
 everything a run would refuse later: the schema, the name, the data-file policy, the step
 limit, building the reference, the initial steering angle against the steering limit, and
-building the controller (solver availability, a model not available). ``rmpc validate``,
+building the controller (solver availability, a model not available), and every real
+number within :data:`~rmpc_cli.limits.MAX_MAGNITUDE` and every strictly positive one at least
+:data:`~rmpc_cli.limits.MIN_POSITIVE` (beyond them the model overflows). ``rmpc validate``,
 ``run``, ``sweep`` and ``reproduce`` all go through it (sweeps via
 :func:`rmpc_cli.sweep.plan`), so what one refuses, the others refuse, and with the same lines.
 """
@@ -15,14 +17,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import annotated_types
 import numpy as np
+from pydantic import BaseModel
 
 from rmpc_cli.controllers import build_controller
 from rmpc_cli.errors import SpecError, UserError
 from rmpc_cli.experiment import Resolved, resolve
 from rmpc_cli.files import FileProblem, data_file, short
-from rmpc_cli.limits import MAX_STEPS, MAX_SWEEP_RUNS
-from rmpc_cli.spec import ExperimentSpec, Locator, WaypointsRef, validate_data
+from rmpc_cli.limits import MAX_MAGNITUDE, MAX_STEPS, MAX_SWEEP_RUNS, MIN_POSITIVE
+from rmpc_cli.spec import ExperimentSpec, Locator, WaypointsRef, spec_to_data, validate_data
 
 #: numeric trouble while building from the user's numbers is the input's fault
 _NUMERIC = (ArithmeticError, ValueError, np.linalg.LinAlgError)
@@ -45,6 +49,32 @@ def _check_steps(spec: ExperimentSpec, locator: Locator, defaulted: bool) -> Non
         raise SpecError(locator.problem(
             key, f"{what} {duration:g} s at controller.ts {spec.controller.ts:g} s is "
                  f"{steps:g} steps; the limit is {MAX_STEPS} steps"))
+
+
+def _magnitudes(node: Any, path: tuple[str, ...] = ()) -> list[tuple[str, float]]:
+    """Every real number of a spec's data beyond MAX_MAGNITUDE, with its dotted key."""
+    out: list[tuple[str, float]] = []
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if not path and key in ("sweep", "description"):
+                continue
+            out += _magnitudes(value, (*path, str(key)))
+    elif isinstance(node, float) and not abs(node) <= MAX_MAGNITUDE:
+        out.append((".".join(path), node))
+    return out
+
+
+def _tiny(model: BaseModel, path: tuple[str, ...] = ()) -> list[tuple[str, float]]:
+    """Every value of a strictly positive real key below MIN_POSITIVE, with its dotted key."""
+    out: list[tuple[str, float]] = []
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        if isinstance(value, BaseModel):
+            out += _tiny(value, (*path, name))
+        elif (isinstance(value, float) and value < MIN_POSITIVE
+              and any(isinstance(m, annotated_types.Gt) and m.gt == 0 for m in info.metadata)):
+            out.append((".".join((*path, name)), value))
+    return out
 
 
 def _build(stage: str, locator: Locator, job: Any) -> Any:
@@ -94,6 +124,12 @@ def check(data: dict[str, Any], base_dir: Path, locator: Locator,
         One line per problem, ``place: key: message``; nothing has run.
     """
     spec = validate_data(data, locator=locator)
+    problems = [locator.problem(key, f"{value:g} is beyond the limit of {MAX_MAGNITUDE:g} in "
+                                     "magnitude") for key, value in _magnitudes(spec_to_data(spec))]
+    problems += [locator.problem(key, f"{value:g} is below the smallest allowed value "
+                                      f"{MIN_POSITIVE:g}") for key, value in _tiny(spec)]
+    if problems:
+        raise SpecError(problems)
     if isinstance(spec.reference, WaypointsRef):
         try:
             data_file(base_dir, spec.reference.file, allowed)

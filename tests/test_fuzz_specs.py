@@ -1,0 +1,154 @@
+"""Fuzz: mutated shipped specs through ``rmpc validate`` and ``rmpc run`` (docs/limits.md).
+
+Each example starts from a spec under ``experiments/`` and applies one to three mutations:
+delete a key, replace a value with a hostile one (huge, tiny, negative, NaN, infinite, strings,
+lists, nested mappings, booleans, paths of devices and kernel files), or splice in raw YAML
+(tags, aliases, recursive anchors, deep nesting, unhashable keys). Whatever comes out, both
+commands must exit 0 or 2 (never 1, an internal error), print no traceback and no warning,
+and give only ``error: ...`` lines of bounded length on a refusal.
+
+Fixed seed (``derandomize``): the same examples on every run. The default run draws
+``DEFAULT_EXAMPLES``; ``-m slow`` draws ``SLOW_EXAMPLES`` more.
+
+Path-size values between about 1e4 and 1e8 m are left out of the hostile set: a path that
+long is bounded by the path-samples limit (rmpc_cli/references), tested where it is defined.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from rmpc_cli.cli import MAX_LINE_CHARS, app
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = sorted((ROOT / "experiments").glob("*.yaml")) + sorted(
+    (ROOT / "experiments" / "paper").glob("*.yaml"))
+BASES = [yaml.safe_load(p.read_text(encoding="utf-8")) for p in SPECS]
+
+#: examples the default suite runs (each: one validate and one run); more under -m slow
+DEFAULT_EXAMPLES = 30
+SLOW_EXAMPLES = 400
+
+HOSTILE_VALUES: list[Any] = [
+    None, True, False, 0, -1, 1, 2, 3, 0.5, 1e-9, -0.0, 1e308, -1e308, 5e-324, 10**30,
+    2**63, math.nan, math.inf, -math.inf, "", "abc", "1e308", "x" * 3000, "a\nb\nc",
+    "../../../etc/passwd", "/dev/zero", "/proc/self/environ", "nmpc", "baseline",
+    "velocity", "position", "circle", "track", "waypoints", "step", "osqp", "nosuch",
+    [], [1, 2], [[[]]], ["y", "y"], {}, {"a": 1}, {"shape": "circle"}, {"model": "nmpc"},
+]
+#: raw YAML spliced in place of a value (the loader must refuse or read each safely)
+RAW_YAML = [
+    "!!int 'abc'", "!!float 'x'", "!!timestamp 'not a date'", "!!timestamp 2001-13-45",
+    "!!binary 'AAAA'", "!!set {a: null}", "!!python/name:os.system", "!!str 12",
+    "&r [*r]", "*undefined", "{? [a, b] : 1}", "[" * 60 + "]" * 60,
+    "&a [x, x, x, x, x, x, x, x, x, x]", "{<<: {a: 1}}", "!!omap [a: 1]", "'\\x00'",
+    "!!null ''", "0x7fffffffffffffff", "0o777", ".inf", "-.nan", "2001-12-14",
+]
+PLACEHOLDER = "__RMPC_FUZZ_{}__"
+
+runner = CliRunner()
+
+
+def _paths(node: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    """Every key path of a nested mapping (inner ones too)."""
+    out: list[tuple[str, ...]] = []
+    if isinstance(node, dict):
+        for key, value in node.items():
+            path = (*prefix, str(key))
+            out.append(path)
+            out += _paths(value, path)
+    return out
+
+
+def _set(data: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
+    node = data
+    for part in path[:-1]:
+        child = node.get(part)
+        if not isinstance(child, dict):
+            child = {}
+            node[part] = child
+        node = child
+    node[path[-1]] = value
+
+
+def _delete(data: dict[str, Any], path: tuple[str, ...]) -> None:
+    node: Any = data
+    for part in path[:-1]:
+        node = node.get(part) if isinstance(node, dict) else None
+    if isinstance(node, dict):
+        node.pop(path[-1], None)
+
+
+EXTRA_KEYS = [("controller", "solver"), ("plant", "initial", "delta"), ("simulation", "duration"),
+              ("reference", "file"), ("reference", "radius"), ("name",), ("sweep", "alpha"),
+              ("sweep", "controller.ts"), ("controller", "ts"), ("vehicle", "speed"),
+              ("reference", "shape"), ("controller", "model")]
+
+
+@st.composite
+def mutated_specs(draw: st.DrawFn) -> str:
+    """YAML text of a shipped spec after one to three mutations."""
+    data = yaml.safe_load(yaml.safe_dump(draw(st.sampled_from(BASES))))
+    raws: list[str] = []
+    for _ in range(draw(st.integers(1, 3))):
+        paths = _paths(data) + EXTRA_KEYS
+        path = draw(st.sampled_from(paths))
+        kind = draw(st.sampled_from(["delete", "value", "value", "raw"]))
+        if kind == "delete":
+            _delete(data, path)
+        elif kind == "value":
+            _set(data, path, draw(st.sampled_from(HOSTILE_VALUES)))
+        else:
+            _set(data, path, PLACEHOLDER.format(len(raws)))
+            raws.append(draw(st.sampled_from(RAW_YAML)))
+    text = yaml.safe_dump(data, sort_keys=False, width=10**6)
+    for i, raw in enumerate(raws):
+        text = text.replace(PLACEHOLDER.format(i), raw)
+    return text
+
+
+def _check(args: list[str]) -> None:
+    res = runner.invoke(app, args)
+    output = res.output
+    assert res.exit_code in (0, 2), f"exit {res.exit_code}: {output[-2000:]}"
+    assert "Traceback" not in output, output[-2000:]
+    assert "Warning" not in output, output[-2000:]
+    if res.exit_code == 2:
+        lines = [line for line in res.stderr.splitlines() if line.strip()]
+        assert lines, "a refusal says why"
+        for line in lines:
+            assert line.startswith("error: "), line[:300]
+            assert len(line) <= MAX_LINE_CHARS + len("error: "), line[:300]
+
+
+def _fuzz(text: str) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "fuzz.yaml"
+        spec.write_text(text, encoding="utf-8")
+        _check(["validate", str(spec)])
+        _check(["run", str(spec), "--set", "simulation.duration=1", "--no-plots",
+                "--out", str(Path(tmp) / "out")])
+
+
+@settings(max_examples=DEFAULT_EXAMPLES, derandomize=True, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(mutated_specs())
+def test_mutated_specs_exit_0_or_2(text: str) -> None:
+    _fuzz(text)
+
+
+@pytest.mark.slow
+@settings(max_examples=SLOW_EXAMPLES, derandomize=True, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(mutated_specs())
+def test_mutated_specs_exit_0_or_2_many(text: str) -> None:
+    _fuzz(text)
