@@ -444,4 +444,6 @@ def _short_value(value: Any) -> str:
 def _esc(text: str) -> str:
     from rich.markup import escape as escape_markup
 
-    return escape_markup(text)
+    from rmpc_cli.files import one_line
+
+    return escape_markup(one_line(text, MAX_LINE_CHARS))

@@ -507,8 +507,9 @@ def load_yaml(text: str, source: str) -> tuple[Any, dict[tuple[str, ...], int]]:
         if "could not determine a constructor" in str(exc):
             what = f"{what} (only plain YAML is allowed: tags that build objects are refused)"
         raise SpecError(f"{where}: YAML error: {what}") from None
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{source}: YAML error: {one_line(str(exc), 4 * MAX_ECHO_CHARS)}"
+    except yaml.YAMLError as exc:  # a reader error: its first line says what and where
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SpecError(f"{source}: YAML error: {one_line(first, 4 * MAX_ECHO_CHARS)}"
                         ) from None
     except RecursionError:  # never expected within the depth limit; still bad input
         raise SpecError(f"{source}: YAML error: nested too deeply") from None
@@ -665,13 +666,22 @@ def parse_override(item: str) -> tuple[str, Any]:
     if not raw.strip():
         return key, ""
     try:
-        value, _ = load_yaml(raw, f"--set {short(item)}")
+        value, _ = load_yaml(raw, _SET_SOURCE)
     except SpecError as exc:
-        if "YAML error: " in exc.problems[0] and "limit" not in exc.problems[0]:
+        match = _SET_PROBLEM.match(exc.problems[0])
+        rest = match[1] if match else exc.problems[0]
+        if rest.startswith("YAML error: ") and not ("limit" in rest or "duplicate" in rest):
             return key, raw  # not YAML: the text itself (validation then judges it)
-        raise SpecError(f"--set {short(item)}: {key}: "
-                        + exc.problems[0].partition(": ")[2]) from None
+        sub, _, message = rest.partition(": ")
+        if sub == "YAML error":
+            sub, message = "(top level)", rest
+        full = key if sub == "(top level)" else f"{key}.{sub}"
+        raise SpecError(f"--set {one_line(item, MAX_ECHO_CHARS)}: {full}: {message}") from None
     return key, value
+
+
+_SET_SOURCE = "<--set>"
+_SET_PROBLEM = re.compile(rf"^{re.escape(_SET_SOURCE)}(?::\d+)*: (.*)$", re.DOTALL)
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]

@@ -35,7 +35,7 @@ SPECS = sorted((ROOT / "experiments").glob("*.yaml")) + sorted(
 BASES = [yaml.safe_load(p.read_text(encoding="utf-8")) for p in SPECS]
 
 #: examples the default suite runs (each: one validate and one run); more under -m slow
-DEFAULT_EXAMPLES = 30
+DEFAULT_EXAMPLES = 60
 SLOW_EXAMPLES = 400
 
 HOSTILE_VALUES: list[Any] = [

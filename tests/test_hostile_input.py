@@ -419,3 +419,26 @@ def test_every_limit_is_documented_and_listed() -> None:
         assert name in readme, name
         assert name in doc, name
         assert name in listing.stdout, name
+
+
+@pytest.mark.parametrize(("value", "key", "fragment"), [
+    ("&a [*a]", "description.0", "recursive alias"),
+    ("[" * 100 + "]" * 100, "description", f"nested deeper than {limits.MAX_YAML_DEPTH}"),
+    ("!!int abc", "description", "'abc' is not a valid !!int value"),
+    ("{a: 1, a: 2}", "description", "duplicate key 'a'"),
+    ("&a [x, x, x, x, x, x, x, x, x, x]", "description", "valid string"),
+])
+def test_set_values_are_loaded_within_the_limits(tmp_path: Path, value: str, key: str,
+                                                 fragment: str) -> None:
+    [line] = run_refused(write(tmp_path, STEP), "--set", f"description={value}")
+    assert line.startswith(f"--set description={value[:20]}")
+    assert f": {key}: " in line
+    assert fragment in line
+
+
+def test_control_characters_give_one_line(tmp_path: Path) -> None:
+    spec = tmp_path / "nul.yaml"
+    spec.write_bytes(b"name: t\x00\ncontroller: {model: weight_tuning}\n")
+    [line] = run_refused(spec)
+    assert line == f"{spec}: YAML error: unacceptable character #x0000: special characters " \
+                   "are not allowed"
