@@ -224,7 +224,8 @@ def list_() -> None:
     for col in ("limit", "value", "bounds"):
         table.add_column(col)
     for name, (value, text) in LIMITS.items():
-        table.add_row(name, f"{value}", escape(text))
+        table.add_row(name, f"{value:g}" if isinstance(value, float) else f"{value}",
+                      escape(text))
     out.print(table)
 
 

@@ -43,9 +43,13 @@ def _check_steps(spec: ExperimentSpec, locator: Locator, defaulted: bool) -> Non
         return
     steps = _steps(duration, spec.controller.ts)
     if steps > MAX_STEPS:
-        # a default duration is the user's through ts (or the speed on a path): name ts
-        key, what = (("controller.ts", "the default simulation.duration") if defaulted
-                     else ("simulation.duration", "simulation.duration"))
+        # a default duration is the user's through ts, and on a path through the speed
+        key, what = ("simulation.duration", "simulation.duration")
+        if defaulted and spec.is_path:
+            key, what = "vehicle.speed", ("the default simulation.duration (the path driven "
+                                          f"once at {spec.vehicle.speed:g} m/s)")
+        elif defaulted:
+            key, what = "controller.ts", "the default simulation.duration"
         raise SpecError(locator.problem(
             key, f"{what} {duration:g} s at controller.ts {spec.controller.ts:g} s is "
                  f"{steps:g} steps; the limit is {MAX_STEPS} steps"))

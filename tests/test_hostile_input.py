@@ -250,9 +250,10 @@ def test_tiny_positive_numbers_are_refused_not_overflowed(tmp_path: Path, settin
 def test_a_tiny_speed_on_a_path_is_refused(tmp_path: Path) -> None:
     spec = write(tmp_path, "name: p\ncontroller: {model: velocity}\nreference: {shape: circle}\n"
                            "vehicle: {speed: 1e-6}\n")
-    [line] = refused("validate", str(spec))
-    assert "controller.ts" in line
-    assert "steps" in line
+    [line] = run_refused(spec)
+    assert located(line, spec, "vehicle.speed") == 4
+    assert "the path driven once at 1e-06 m/s" in line
+    assert f"the limit is {limits.MAX_STEPS} steps" in line
 
 
 def test_a_huge_sweep_grid_is_refused_before_it_is_built(tmp_path: Path) -> None:
@@ -442,3 +443,28 @@ def test_control_characters_give_one_line(tmp_path: Path) -> None:
     [line] = run_refused(spec)
     assert line == f"{spec}: YAML error: unacceptable character #x0000: special characters " \
                    "are not allowed"
+
+
+def test_a_default_duration_over_the_step_limit_names_ts(tmp_path: Path) -> None:
+    spec = write(tmp_path, STEP.replace("simulation:\n  duration: 1.0\n", "")
+                 .replace("ts: 0.2", "ts: 1e-5"))
+    [line] = run_refused(spec)
+    assert located(line, spec, "controller.ts") == 4
+    assert "the default simulation.duration 20 s at controller.ts 1e-05 s is 2e+06 steps" in line
+
+
+def _human(value: object) -> str:
+    if isinstance(value, int) and value >= 1 << 20 and value % (1 << 20) == 0:
+        return f"{value >> 20} MiB"
+    if isinstance(value, int):
+        return f"{value:,}"
+    return f"{value:.0e}".replace("e+0", "e").replace("e-0", "e-")
+
+
+def test_the_documented_values_are_the_constants() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    doc = (ROOT / "docs" / "limits.md").read_text(encoding="utf-8").splitlines()
+    for name, (value, _) in limits.TABLE.items():
+        for text in (readme, doc):
+            [row] = [line for line in text if line.startswith(f"| `{name}` |")]
+            assert f"| {_human(value)} |" in row, row
