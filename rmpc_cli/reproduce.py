@@ -234,10 +234,12 @@ def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
 
 
 def reproduce(cwd: Path, out_root: Path, executor: Executor, *, quick: bool = False,
-              on_progress: ProgressFn | None = None,
-              allowed: Sequence[Path] = ()) -> tuple[list[Plan], Path]:
-    """Run every paper experiment (sweeps as sweeps) and write the report."""
-    plans = plan_all(paper_specs(cwd), out_root, quick, allowed)
+              on_progress: ProgressFn | None = None, allowed: Sequence[Path] = (),
+              plans: list[Plan] | None = None) -> tuple[list[Plan], Path]:
+    """Run every paper experiment (sweeps as sweeps) and write the report (``plans``: the
+    experiments already planned by :func:`plan_all`)."""
+    if plans is None:
+        plans = plan_all(paper_specs(cwd), out_root, quick, allowed)
     execute_plans(plans, out_root, executor, plots=True, on_progress=on_progress)
     for pl in plans:
         if pl.is_sweep:

@@ -468,3 +468,13 @@ def test_the_documented_values_are_the_constants() -> None:
         for text in (readme, doc):
             [row] = [line for line in text if line.startswith(f"| `{name}` |")]
             assert f"| {_human(value)} |" in row, row
+
+
+def test_reproduce_refuses_before_running(tmp_path: Path) -> None:
+    paper = tmp_path / "experiments" / "paper"
+    write(paper, STEP, "a_ok.yaml")
+    bad = write(paper, STEP.replace("name: t", "name: u").replace("ts: 0.2", "ts: 0.2\n  "
+                                                                 "solver: nosuch"), "b_bad.yaml")
+    [line] = refused("reproduce", "--quick", "--workers", "1", "--out", "out")
+    assert located(line, bad, "controller.solver") == 5
+    assert not (tmp_path / "results").exists()
