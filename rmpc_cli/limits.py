@@ -10,8 +10,9 @@ from __future__ import annotations
 #: itself stops at this many bytes plus one.
 MAX_SPEC_BYTES = 1 << 20
 
-#: Largest data file a spec names (``reference.file`` of ``waypoints``), bytes.
-MAX_DATA_FILE_BYTES = 16 << 20
+#: Largest data file a spec names (``reference.file`` of ``waypoints``), bytes: some 200,000
+#: points of ordinary precision.
+MAX_DATA_FILE_BYTES = 4 << 20
 
 #: Longest CSV field accepted in a data file (characters; a coordinate needs a few dozen).
 MAX_CSV_FIELD_CHARS = 1000

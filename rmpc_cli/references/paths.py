@@ -617,8 +617,11 @@ def load_waypoints(file: pathlib.Path) -> FloatArray:
     except UnicodeDecodeError as exc:
         raise ReferenceDataError(f"waypoints file {file}: cannot read it (not UTF-8 text at "
                                  f"byte {exc.start})") from None
-    rows = []
     reader = csv.reader(text.splitlines())
+    header: list[str] | None = None
+    header_line = 0
+    cols: list[int] = []
+    values: list[float] = []  # x0, y0, x1, y1, ...: rows are parsed as they are read
     while True:
         try:
             row = next(reader)
@@ -630,19 +633,21 @@ def load_waypoints(file: pathlib.Path) -> FloatArray:
         if any(len(cell) > MAX_CSV_FIELD_CHARS for cell in row):
             raise ReferenceDataError(f"waypoints file {file}, line {reader.line_num}: a field "
                                      f"is longer than {MAX_CSV_FIELD_CHARS} characters")
-        if any(cell.strip() for cell in row):
-            rows.append((reader.line_num, row))
-    if not rows:
+        if not any(cell.strip() for cell in row):
+            continue
+        if header is None:
+            header, header_line = [cell.strip().lower() for cell in row], reader.line_num
+            for name in ("x", "y"):
+                if name not in header:
+                    raise ReferenceDataError(
+                        f"waypoints file {file}: no '{name}' column in the header (line "
+                        f"{header_line}, {len(header)} columns)")
+                cols.append(header.index(name))
+            continue
+        values += _parse_row(file, reader.line_num, row, cols)
+    if header is None:
         raise ReferenceDataError(f"waypoints file {file}: empty (need a header with x,y)")
-    header = [cell.strip().lower() for cell in rows[0][1]]
-    cols = []
-    for name in ("x", "y"):
-        if name not in header:
-            raise ReferenceDataError(f"waypoints file {file}: no '{name}' column in the header"
-                                     f" (line {rows[0][0]}, {len(header)} columns)")
-        cols.append(header.index(name))
-    pts = np.array([_parse_row(file, n, row, cols) for n, row in rows[1:]], dtype=float)
-    pts = pts.reshape(-1, 2)
+    pts = np.array(values, dtype=float).reshape(-1, 2)
     if pts.shape[0] < 2 or not np.any(np.hypot(*(pts - pts[0]).T) > 0):
         raise ReferenceDataError(f"waypoints file {file}: needs at least two distinct points "
                                  f"(has {pts.shape[0]} rows)")
