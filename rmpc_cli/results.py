@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rmpc_cli.run import COLUMNS, INT_COLUMNS, STR_COLUMNS, Run
+from rmpc_cli.run import COLUMNS, EXTRA_COLUMNS, INT_COLUMNS, STR_COLUMNS, Run
 from rmpc_cli.spec import dump_yaml
 
 SPEC_FILE = "spec.yaml"
@@ -78,9 +78,10 @@ def trajectory_csv(run: Run) -> str:
     """``trajectory.csv`` text: a header, then one row per step, floats as ``repr``."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(COLUMNS)
+    names = (*COLUMNS, *(name for name in EXTRA_COLUMNS if name in run.data))
+    writer.writerow(names)
     steps = run.steps
-    writer.writerows(zip(*(_cells(name, run.data[name])[:steps] for name in COLUMNS),
+    writer.writerows(zip(*(_cells(name, run.data[name])[:steps] for name in names),
                          strict=True))
     return buf.getvalue()
 

@@ -15,7 +15,11 @@ COLUMNS = (
     "solve_time_s", "status", "x_ref", "x_meas", "psi_meas", "beta_cmd", "iterations",
     "progress",
 )
-INT_COLUMNS = ("step", "iterations")
+#: Columns only some controllers log, after :data:`COLUMNS` when present: ``nmpc``'s SQP
+#: iterations and final step norm (rad; NaN for ``solver: ipopt``). Existing runs keep
+#: their files byte for byte.
+EXTRA_COLUMNS = ("sqp_iterations", "step_norm")
+INT_COLUMNS = ("step", "iterations", "sqp_iterations")
 STR_COLUMNS = ("status",)
 
 
@@ -49,4 +53,5 @@ class Run:
 
     def to_frame(self) -> dict[str, Any]:
         """The columns as a plain dict (e.g. ``pandas.DataFrame(run.to_frame())``)."""
-        return {name: self.data[name] for name in COLUMNS if name in self.data}
+        return {name: self.data[name] for name in (*COLUMNS, *EXTRA_COLUMNS)
+                if name in self.data}

@@ -14,7 +14,7 @@ from rmpc_cli.controllers.base import STATUS_FAILED, STATUS_INACCURATE
 from rmpc_cli.disturbances import MeasurementNoise
 from rmpc_cli.plant import Bicycle, FloatArray, advance
 from rmpc_cli.references.base import Reference
-from rmpc_cli.run import COLUMNS, Run
+from rmpc_cli.run import COLUMNS, INT_COLUMNS, Run
 from rmpc_cli.spec import ExperimentSpec, spec_to_data
 
 ProgressCallback = Callable[[int, int], None]
@@ -84,6 +84,7 @@ def simulate(
     n_steps = step_count(spec)
     substeps, method = spec.plant.substeps, spec.plant.integrator
     rows: list[tuple[object, ...]] = []   # one per step, in COLUMNS order
+    extras: list[tuple[float, ...]] = []  # one per step, in ctrl.extra_columns order
 
     x, y, psi = float(init.x), float(init.y), float(init.psi)
     state: FloatArray = np.array([x, y, psi])
@@ -103,6 +104,7 @@ def simulate(
         rows.append((k, t, x, y, psi, beta, delta, err.y_ref, my, err.error,
                      result.solve_time_s, result.status, err.x_ref, mx, mpsi, result.beta,
                      result.iterations, err.progress))
+        extras.append(result.extra)
         if on_step is not None:
             on_step(k + 1, n_steps)
         x, y, psi = advance(plant, x, y, psi, beta, ts, substeps, method)
@@ -122,6 +124,8 @@ def simulate(
             data[name] = np.asarray(values, dtype=np.int64)
         else:
             data[name] = np.asarray(values, dtype=float)
+    for name, values in zip(ctrl.extra_columns, zip(*extras, strict=True), strict=True):
+        data[name] = np.asarray(values, dtype=np.int64 if name in INT_COLUMNS else float)
     statuses = columns["status"]
     failures = sum(1 for s in statuses if s == STATUS_FAILED)
     if run_status == "ok" and failures:

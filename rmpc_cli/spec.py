@@ -95,6 +95,21 @@ class Weights(_Block):
     input_rate: NonNegative = Field(0.1, description="W_du on beta moves [1/rad]")
 
 
+class NmpcOptions(_Block):
+    """Options of ``model: nmpc`` (the SQP of ``solver: default``)."""
+
+    max_iterations: Count = Field(
+        20, description="SQP iterations per step at most (1 = the real-time iteration)"
+    )
+    tolerance: Annotated[float, NotBool, Field(gt=0.0, allow_inf_nan=False)] = Field(
+        1e-8, description="converged when the largest move change is at most this [rad]"
+    )
+
+
+#: Solvers of ``model: nmpc`` (SQP on the fast QP path, or CasADi + IPOPT).
+NMPC_SOLVERS = ("default", "ipopt")
+
+
 class Controller(_Block):
     """The MPC controller."""
 
@@ -114,7 +129,11 @@ class Controller(_Block):
     linearize: Literal["current", "trajectory"] = Field(
         "current", description="position only: current | trajectory"
     )
-    solver: str = Field("default", description="default (fast path) or a CVXPY solver name")
+    solver: str = Field("default", description="default (fast path) or a CVXPY solver name;"
+                        " nmpc: default | ipopt")
+    nmpc: NmpcOptions | None = Field(
+        None, description="nmpc only: {max_iterations, tolerance}; filled in for nmpc"
+    )
 
     @field_validator("solver")
     @classmethod
@@ -135,7 +154,35 @@ class Controller(_Block):
                 f"{FIELD_TAG}alpha: baseline has alpha fixed at 1 (got {self.alpha}); use"
                 " model: weight_tuning"
             )
+        self._nmpc_rules()
         return self
+
+    @model_validator(mode="before")
+    @classmethod
+    def _nmpc_defaults(cls, data: Any) -> Any:
+        # an nmpc controller always shows its block (with the defaults) in spec.yaml
+        if isinstance(data, dict) and data.get("model") == "nmpc" and data.get("nmpc") is None:
+            return {**data, "nmpc": {}}
+        return data
+
+    def _nmpc_rules(self) -> None:
+        if self.model == "nmpc":
+            if self.solver not in NMPC_SOLVERS:
+                raise ValueError(
+                    f"{FIELD_TAG}solver: nmpc takes solver default (SQP on the fast QP path)"
+                    f" or ipopt (CasADi + IPOPT), not {self.solver!r}"
+                )
+            return
+        if self.nmpc is not None:
+            raise ValueError(
+                f"{FIELD_TAG}nmpc: the nmpc block is for model: nmpc only (model is"
+                f" {self.model})"
+            )
+        if self.solver == "ipopt":
+            raise ValueError(
+                f"{FIELD_TAG}solver: ipopt solves the nonlinear MPC only (model: nmpc);"
+                f" {self.model} solves a QP: use default or a CVXPY QP solver"
+            )
 
 
 class _Ref(_Block):

@@ -11,6 +11,7 @@ from rmpc_cli.controllers.base import (
 )
 from rmpc_cli.controllers.condensed import CondensedQP
 from rmpc_cli.controllers.linear import LinearMPC
+from rmpc_cli.controllers.nmpc import NonlinearMPC
 from rmpc_cli.controllers.position import PositionMPC
 from rmpc_cli.controllers.qp import CvxpyQP, QPSolver, QPStructure, installed_solvers
 from rmpc_cli.controllers.velocity import VelocityMPC
@@ -23,6 +24,7 @@ CONTROLLERS: dict[str, type[HorizonController]] = {
     "weight_tuning": LinearMPC,
     "position": PositionMPC,
     "velocity": VelocityMPC,
+    "nmpc": NonlinearMPC,
 }
 
 DESCRIPTIONS = {
@@ -30,7 +32,8 @@ DESCRIPTIONS = {
     "weight_tuning": "the baseline with its weights scaled by alpha (alpha_rule)",
     "position": "successive linearization in absolute states (linearize: current|trajectory)",
     "velocity": "successive linearization in incremental states; offset-free",
-    "nmpc": "nonlinear MPC with CasADi + IPOPT (accuracy reference)",
+    "nmpc": "nonlinear MPC on the Euler bicycle: SQP on the fast QP path (solver default)"
+            " or CasADi + IPOPT (solver ipopt, the accuracy reference)",
 }
 
 #: The fast default: condensed QP + DAQP.
@@ -46,7 +49,8 @@ def model_bicycle(spec: ExperimentSpec) -> Bicycle:
 def solver_name(spec: ExperimentSpec) -> str:
     """The solver a spec selects (``default`` is the fast condensed DAQP path)."""
     name = spec.controller.solver
-    return DEFAULT_SOLVER if name == "default" else name
+    # nmpc's SQP solves its QPs on the fast path; ipopt solves the NLP itself
+    return DEFAULT_SOLVER if name in ("default", "ipopt") else name
 
 
 def make_solver(structure: QPStructure, name: str) -> QPSolver:
@@ -64,8 +68,6 @@ def make_solver(structure: QPStructure, name: str) -> QPSolver:
 def build_controller(spec: ExperimentSpec) -> Controller:
     """The controller a validated spec describes."""
     c = spec.controller
-    if c.model == "nmpc":
-        raise SpecError("controller.model: 'nmpc' is not available yet in this version")
     bike = model_bicycle(spec)
     limits = Limits.from_vehicle(bike, spec.vehicle.max_steer, spec.vehicle.max_steer_rate, c.ts)
     w = c.weights
@@ -80,6 +82,9 @@ def build_controller(spec: ExperimentSpec) -> Controller:
     ctrl = cls(bike, c.ts, c.horizon, c.control_horizon, weights, limits, solver)
     if isinstance(ctrl, PositionMPC):
         ctrl.linearize = c.linearize
+    if isinstance(ctrl, NonlinearMPC) and c.nmpc is not None:
+        ctrl.configure(c.nmpc.max_iterations, c.nmpc.tolerance,
+                       "ipopt" if c.solver == "ipopt" else "sqp")
     return ctrl
 
 

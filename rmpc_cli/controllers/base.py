@@ -106,16 +106,24 @@ class StepResult:
         Solver iterations (0 when unknown).
     solve_time_s : float
         Wall time of the model update and the solve, s.
+    extra : tuple
+        Values of the controller's :attr:`Controller.extra_columns`, in order (empty for
+        the controllers that log nothing more).
     """
 
     beta: float
     status: str
     iterations: int
     solve_time_s: float
+    extra: tuple[float, ...] = ()
 
 
 class Controller(ABC):
     """The protocol the closed loop uses."""
+
+    #: names of the extra per-step values in :attr:`StepResult.extra`, logged as
+    #: trajectory.csv columns (one of :data:`rmpc_cli.run.EXTRA_COLUMNS`' names each)
+    extra_columns: tuple[str, ...] = ()
 
     @abstractmethod
     def reset(self, state: FloatArray, beta: float) -> None:

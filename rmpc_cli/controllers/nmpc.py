@@ -1,0 +1,349 @@
+"""``nmpc``: nonlinear MPC on the Euler bicycle itself (no linearization in the model).
+
+The NLP of one step, over the blocked slip-angle moves ``U`` (m,), rad (``u_i = U_min(i,m-1)``),
+in the local frame (origin at the measured position ``s``, heading ``psi_0`` measured)::
+
+    min  sum_{k=1..p} (w_y e_k)^2 + (w_h (psi_k - th_k))^2
+       + sum_{i=0..p-1} (w_u u_i)^2 + sum_{i=0..m-1} (w_du (U_i - U_{i-1}))^2
+    s.t. x_{i+1} = x_i + Ts V cos(psi_i + u_i),  y_{i+1} = y_i + Ts V sin(psi_i + u_i),
+         psi_{i+1} = psi_i + Ts V / l_r sin(u_i),  U_{-1} = last applied input,
+         |U_i| <= beta_max,  |U_i - U_{i-1}| <= dbeta_max
+
+with ``e_k = n_k . (p_k + s - q_k)`` the signed distance of predicted point k along the
+window's normal at reference point k: the cost and limits of every controller
+(:mod:`rmpc_cli.controllers.base`), the states eliminated (single shooting).
+
+Two solvers of the same NLP (see ``docs/nmpc.md``):
+
+- :class:`SQP` (``solver: default``): Gauss-Newton SQP on the fast condensed QP + DAQP path.
+  Each iteration linearizes along the current iterate exactly as ``position`` with
+  ``linearize: trajectory`` does once (:meth:`PositionKernel.trajectory_maps`), solves that
+  QP, and takes a backtracking (Armijo) line search on the true NLP cost evaluated by forward
+  simulation. One iteration (``max_iterations: 1``) is the real-time iteration: the full QP
+  step from the shifted previous plan, which is the ``position``/``trajectory`` step.
+- :class:`IpoptNLP` (``solver: ipopt``): CasADi + IPOPT, built once as a function of the
+  step's parameters, warm-started from the same shifted plan; the accuracy reference.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from rmpc_cli.controllers.base import CostWeights, HorizonController, Limits, StepResult
+from rmpc_cli.controllers.condensed import CondensedQP, Horizon
+from rmpc_cli.controllers.kernels import PositionKernel, normal_offset
+from rmpc_cli.controllers.qp import QPSolution, QPSolver
+from rmpc_cli.plant import Bicycle, FloatArray
+from rmpc_cli.references.base import Window, unwrap_near
+
+#: Armijo sufficient-decrease factor and the most halvings of one line search
+ARMIJO = 1e-4
+MAX_HALVINGS = 30
+#: IPOPT settings that make it agree with the converged SQP to 1e-6 rad (docs/nmpc.md).
+#: Measured on 200 random steps: tol 1e-10 with bound_relax_factor 0 agrees to 2.4e-9 rad;
+#: tol 1e-12 ends 1% of them "Search_Direction_Becomes_Too_Small" far from the optimum
+IPOPT_OPTIONS: dict[str, Any] = {
+    "ipopt.tol": 1e-10,
+    "ipopt.bound_relax_factor": 0.0,
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.max_iter": 500,
+    "print_time": False,
+}
+
+
+class StepProblem:
+    """One step's NLP data and its cost by forward simulation of the Euler model.
+
+    Parameters
+    ----------
+    hz : Horizon
+        Horizons p, m.
+    bike : Bicycle
+        The controller's model.
+    ts : float
+        Sample time, s.
+    weights : CostWeights
+        Effective weights.
+    """
+
+    def __init__(self, hz: Horizon, bike: Bicycle, ts: float, weights: CostWeights) -> None:
+        self.tv = ts * bike.speed
+        self.kr = self.tv / bike.lr
+        self.blocked = np.minimum(np.arange(hz.p), hz.m - 1)
+        self.wy2 = weights.output**2
+        self.wh2 = weights.heading**2
+        self.wu2 = weights.input**2
+        self.wd2 = weights.input_rate**2
+        self.psi0 = 0.0
+        self.u_prev = 0.0
+        self.sin_th = self.cos_th = self.offset = self.target = np.zeros(hz.p)
+
+    def set(self, measured: FloatArray, window: Window, u_prev: float) -> None:
+        """Fix the step: measured state (3,), reference window, last applied input (rad)."""
+        off, sn, cs = normal_offset(window, measured)
+        self.offset, self.sin_th, self.cos_th = off, sn, cs
+        self.psi0 = float(measured[2])
+        self.target = unwrap_near(window.headings, self.psi0)
+        self.u_prev = float(u_prev)
+
+    def cost(self, moves: FloatArray) -> float:
+        """The NLP cost of the blocked moves ``moves`` (m,), rad."""
+        u = moves[self.blocked]
+        rise = np.cumsum(np.sin(u))
+        rise *= self.kr
+        psi = rise + self.psi0  # psi_1..psi_p
+        heading = u.copy()  # psi_i + u_i, i = 0..p-1
+        heading[0] += self.psi0
+        heading[1:] += psi[:-1]
+        x = np.cumsum(np.cos(heading))
+        y = np.cumsum(np.sin(heading))
+        lat = self.cos_th * y
+        lat -= self.sin_th * x
+        lat *= self.tv
+        lat += self.offset
+        rate = np.diff(moves, prepend=self.u_prev)
+        total = self.wy2 * float(np.dot(lat, lat)) + self.wd2 * float(np.dot(rate, rate))
+        if self.wh2 > 0:
+            head = psi - self.target
+            total += self.wh2 * float(np.dot(head, head))
+        if self.wu2 > 0:
+            total += self.wu2 * float(np.dot(u, u))
+        return total
+
+
+class SQP:
+    """Gauss-Newton SQP on the condensed QP + DAQP (``solver: default``).
+
+    Parameters
+    ----------
+    hz : Horizon
+        Horizons p, m.
+    bike, ts, weights
+        As for :class:`StepProblem`.
+    qp : CondensedQP
+        The QP solver (its structure holds the same weights and limits).
+    max_iterations : int
+        At most this many QPs per step (1 = the real-time iteration, no line search).
+    tolerance : float
+        Converged when the largest change of a move in an iteration is at most this, rad.
+    """
+
+    name = "daqp"
+
+    def __init__(self, hz: Horizon, bike: Bicycle, ts: float, weights: CostWeights,
+                 qp: CondensedQP, max_iterations: int, tolerance: float) -> None:
+        self.problem = StepProblem(hz, bike, ts, weights)
+        self.qp = qp
+        self.kernel = PositionKernel(hz, bike, ts, qp)
+        self.max_iterations = max_iterations
+        self.tolerance = tolerance
+
+    def solve(self, start: FloatArray, measured: FloatArray, window: Window,
+              u_prev: float) -> tuple[QPSolution, int, float]:
+        """Iterate from the moves ``start`` (m,).
+
+        Returns the solution (status ``optimal`` when converged, ``inaccurate`` when stopped
+        at ``max_iterations``, ``failed`` when the first QP fails; ``iterations`` is the sum
+        of the QP iterations), the SQP iterations and the final step norm (rad).
+
+        The maps built at a full step are those of the next iteration, and they give the true
+        cost there (the linearization is exact at its own point), so the line search needs a
+        forward simulation only when it backtracks.
+        """
+        qp, problem = self.qp, self.problem
+        rti = self.max_iterations == 1
+        moves = start
+        hess, grad, current = self._model(moves, measured, window, u_prev, not rti)
+        if not rti:
+            problem.set(measured, window, u_prev)
+        qp_iters = 0
+        norm = math.inf
+        for it in range(1, self.max_iterations + 1):
+            sol = qp.solve_matrices(hess, grad, u_prev)
+            qp_iters += sol.iterations
+            if sol.u is None:
+                if it == 1:
+                    return QPSolution(None, "failed", qp_iters), it, math.inf
+                # keep the last (feasible) iterate: usable, but not converged
+                return QPSolution(moves, "inaccurate", qp_iters), it - 1, norm
+            direction = sol.u - moves
+            norm = float(np.max(np.abs(direction)))
+            if rti or norm <= self.tolerance:
+                # the real-time iteration takes the full step; so does a converged one
+                status = "optimal" if norm <= self.tolerance else "inaccurate"
+                return QPSolution(sol.u, status, qp_iters), it, norm
+            slope = min(float(np.dot(np.dot(hess, moves) + grad, direction)), 0.0)
+            slack = 1e-13 * (1.0 + abs(current))  # round-off of the cost near the optimum
+            trial_moves = sol.u
+            hess, grad, trial = self._model(trial_moves, measured, window, u_prev, True)
+            if trial > current + ARMIJO * slope + slack:
+                step = self._backtrack(moves, direction, current, slope, slack)
+                norm *= step
+                trial_moves = moves + step * direction
+                hess, grad, trial = self._model(trial_moves, measured, window, u_prev, True)
+            moves, current = trial_moves, trial
+            if norm <= self.tolerance:
+                return QPSolution(moves, "optimal", qp_iters), it, norm
+        return QPSolution(moves, "inaccurate", qp_iters), self.max_iterations, norm
+
+    def _model(self, moves: FloatArray, measured: FloatArray, window: Window, u_prev: float,
+               with_cost: bool) -> tuple[FloatArray, FloatArray, float]:
+        """The QP ``(H, f)`` linearized along ``moves`` (m,) and the true cost there (NaN
+        unless ``with_cost``)."""
+        lat, head = self.kernel.trajectory_maps(float(measured[2]), moves[self.problem.blocked],
+                                                window, measured)
+        hess, grad = self.qp.finish(lat, head, u_prev)
+        if not with_cost:
+            return hess, grad, math.nan
+        # cost = 1/2 [1, U]' Gram [1, U] + U' C U + rate terms in u_prev (see CondensedQP)
+        free = float(np.dot(lat[:, 0], lat[:, 0]))
+        if head is not None:
+            free += float(np.dot(head[:, 0], head[:, 0]))
+        quad = float(np.dot(moves, 0.5 * np.dot(hess, moves) + grad))
+        return hess, grad, 0.5 * free + quad + self.problem.wd2 * u_prev * u_prev
+
+    def _backtrack(self, moves: FloatArray, direction: FloatArray, current: float,
+                   slope: float, slack: float) -> float:
+        """Halve the step from 1/2 until the true cost decreases enough (Armijo)."""
+        step = 0.5
+        for _ in range(MAX_HALVINGS):
+            if self.problem.cost(moves + step * direction) <= current + ARMIJO * step * slope \
+                    + slack:
+                break
+            step *= 0.5
+        return step
+
+
+class IpoptNLP:
+    """The same NLP in CasADi, solved by IPOPT (``solver: ipopt``), built once.
+
+    Parameters are those of :class:`StepProblem` plus the ``limits``. The NLP's parameter
+    vector is ``[psi0, u_prev, sin th (p), cos th (p), offset (p), target heading (p)]``.
+    """
+
+    name = "ipopt"
+
+    def __init__(self, hz: Horizon, bike: Bicycle, ts: float, weights: CostWeights,
+                 limits: Limits) -> None:
+        import casadi as ca  # imported only for this solver (about 0.3 s)
+
+        p, m = hz.p, hz.m
+        tv = ts * bike.speed
+        kr = tv / bike.lr
+        moves = ca.SX.sym("U", m)
+        par = ca.SX.sym("P", 2 + 4 * p)
+        psi, u_prev = par[0], par[1]
+        sn, cs = par[2:2 + p], par[2 + p:2 + 2 * p]
+        off, target = par[2 + 2 * p:2 + 3 * p], par[2 + 3 * p:]
+        x = y = 0.0
+        cost = 0.0
+        for i in range(p):
+            u = moves[min(i, m - 1)]
+            x = x + tv * ca.cos(psi + u)
+            y = y + tv * ca.sin(psi + u)
+            psi = psi + kr * ca.sin(u)
+            lat = cs[i] * y - sn[i] * x + off[i]
+            cost = cost + weights.output**2 * lat**2 + weights.heading**2 * (psi - target[i])**2
+            cost = cost + weights.input**2 * u**2
+        rate = ca.vertcat(moves[0] - u_prev, moves[1:] - moves[:-1])
+        cost = cost + weights.input_rate**2 * ca.sumsqr(rate)
+        nlp = {"x": moves, "p": par, "f": cost, "g": rate}
+        self._solver = ca.nlpsol("nmpc", "ipopt", nlp, dict(IPOPT_OPTIONS))
+        self._cost = ca.Function("cost", [moves, par], [cost])
+        self._bounds = (np.full(m, -limits.beta_max), np.full(m, limits.beta_max),
+                        np.full(m, -limits.dbeta_max), np.full(m, limits.dbeta_max))
+        self._limits = limits
+        self.p = p
+
+    def parameters(self, measured: FloatArray, window: Window, u_prev: float) -> FloatArray:
+        """The parameter vector (2 + 4p,) of one step."""
+        off, sn, cs = normal_offset(window, measured)
+        psi0 = float(measured[2])
+        return np.concatenate([[psi0, u_prev], sn, cs, off,
+                               unwrap_near(window.headings, psi0)])
+
+    def cost(self, moves: FloatArray, params: FloatArray) -> float:
+        """The CasADi expression of the NLP cost at ``moves`` (m,)."""
+        return float(self._cost(moves, params))
+
+    def solve(self, start: FloatArray, measured: FloatArray, window: Window,
+              u_prev: float) -> tuple[QPSolution, int, float]:
+        """Solve from ``start`` (m,); returns the solution, 0 SQP iterations and NaN (the
+        step norm is an SQP quantity; IPOPT's iterations go in ``iterations``)."""
+        params = self.parameters(measured, window, u_prev)
+        lbx, ubx, lbg, ubg = self._bounds
+        x0 = np.clip(start, lbx, ubx)
+        try:
+            out = self._solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        except RuntimeError:
+            return QPSolution(None, "failed", 0), 0, math.nan
+        stats = self._solver.stats()
+        iters = int(stats.get("iter_count", 0))
+        moves = np.asarray(out["x"], dtype=float).ravel()
+        if not np.all(np.isfinite(moves)):
+            return QPSolution(None, "failed", iters), 0, math.nan
+        if stats.get("success", False):
+            return QPSolution(moves, "optimal", iters), 0, math.nan
+        if stats.get("return_status") in ("Solved_To_Acceptable_Level",
+                                          "Maximum_Iterations_Exceeded"):
+            return QPSolution(moves, "inaccurate", iters), 0, math.nan
+        return QPSolution(None, "failed", iters), 0, math.nan
+
+
+class NonlinearMPC(HorizonController):
+    """Nonlinear MPC: SQP (default) or IPOPT on the Euler-bicycle NLP.
+
+    Build it like every controller, then :meth:`configure` it (the factory does both).
+    """
+
+    #: the per-step columns it adds to ``trajectory.csv`` (see :data:`rmpc_cli.run.SQP_COLUMNS`)
+    extra_columns = ("sqp_iterations", "step_norm")
+
+    def __init__(self, bike: Bicycle, ts: float, horizon: int, control_horizon: int,
+                 weights: CostWeights, limits: Limits, solver: QPSolver) -> None:
+        super().__init__(bike, ts, horizon, control_horizon, weights, limits, solver)
+        self.hz = Horizon(horizon, control_horizon)
+        self._shifted = np.minimum(np.arange(control_horizon) + 1, control_horizon - 1)
+        self.method: SQP | IpoptNLP | None = None
+        self.configure(20, 1e-8, "sqp")
+
+    def configure(self, max_iterations: int, tolerance: float, method: str) -> None:
+        """Choose the solver: ``sqp`` (on the condensed QP) or ``ipopt``."""
+        if method == "ipopt":
+            self.method = IpoptNLP(self.hz, self.bike, self.ts, self.weights, self.limits)
+            return
+        if not isinstance(self.solver, CondensedQP):
+            raise TypeError("the SQP needs the condensed QP solver")
+        self.method = SQP(self.hz, self.bike, self.ts, self.weights, self.solver,
+                          max_iterations, tolerance)
+
+    @property
+    def solver_name(self) -> str:
+        assert self.method is not None
+        return "ipopt" if isinstance(self.method, IpoptNLP) else "sqp+daqp"
+
+    def horizon_data(self, measured: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                          FloatArray, FloatArray]:
+        raise NotImplementedError("nmpc has no single affine model: see SQP")
+
+    def initial_moves(self) -> FloatArray:
+        """The warm start (m,): the previous plan shifted by one, or the last input held."""
+        plan = self.plan
+        if plan is None:
+            return np.full(self.m, self.u_prev)
+        return plan[self._shifted]
+
+    def step(self, measured: FloatArray, window: Window) -> StepResult:
+        start = time.perf_counter()
+        assert self.method is not None
+        solution, sqp_iters, norm = self.method.solve(self.initial_moves(), measured, window,
+                                                      self.u_prev)
+        beta, status = self._accept(solution)
+        elapsed = time.perf_counter() - start
+        return StepResult(beta, status, solution.iterations, elapsed,
+                          extra=(sqp_iters, norm))
