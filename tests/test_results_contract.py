@@ -292,7 +292,8 @@ def test_spec_yaml_is_fully_resolved(case: RunFiles) -> None:
     assert set(s["plant"]) == {"integrator", "substeps", "lr_scale", "speed_scale", "initial"}
     assert set(s["plant"]["initial"]) == {"x", "y", "psi", "delta"}
     assert set(s["controller"]) == {"model", "ts", "horizon", "control_horizon", "weights",
-                                    "alpha", "alpha_rule", "linearize", "solver"}
+                                    "alpha", "alpha_rule", "linearize", "solver", "nmpc"}
+    assert s["controller"]["nmpc"] is None  # the nmpc block: null for the other models
     assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed"}
     assert isinstance(s["simulation"]["duration"], float)
     assert "preview" in s["reference"]

@@ -157,7 +157,9 @@ class SQP:
         """
         qp, problem = self.qp, self.problem
         rti = self.max_iterations == 1
-        moves = start
+        # the line search needs feasible iterates (then every later one is: a convex
+        # combination of feasible points); the RTI linearizes along the plan as it is
+        moves = start if rti else self._feasible(start, u_prev)
         hess, grad, current = self._model(moves, measured, window, u_prev, not rti)
         if not rti:
             problem.set(measured, window, u_prev)
@@ -183,13 +185,21 @@ class SQP:
             hess, grad, trial = self._model(trial_moves, measured, window, u_prev, True)
             if trial > current + ARMIJO * slope + slack:
                 step = self._backtrack(moves, direction, current, slope, slack)
-                norm *= step
                 trial_moves = moves + step * direction
                 hess, grad, trial = self._model(trial_moves, measured, window, u_prev, True)
             moves, current = trial_moves, trial
-            if norm <= self.tolerance:
-                return QPSolution(moves, "optimal", qp_iters), it, norm
         return QPSolution(moves, "inaccurate", qp_iters), self.max_iterations, norm
+
+    def _feasible(self, moves: FloatArray, u_prev: float) -> FloatArray:
+        """``moves`` (m,) clipped in order onto the rate and then the input bounds (a
+        feasible point; the shifted previous plan is already one, up to round-off)."""
+        st = self.qp.structure
+        out = moves.copy()
+        last = u_prev
+        for i in range(out.shape[0]):
+            value = min(max(float(out[i]), last - st.dbeta_max), last + st.dbeta_max)
+            last = out[i] = min(max(value, -st.beta_max), st.beta_max)
+        return out
 
     def _model(self, moves: FloatArray, measured: FloatArray, window: Window, u_prev: float,
                with_cost: bool) -> tuple[FloatArray, FloatArray, float]:
@@ -209,14 +219,15 @@ class SQP:
 
     def _backtrack(self, moves: FloatArray, direction: FloatArray, current: float,
                    slope: float, slack: float) -> float:
-        """Halve the step from 1/2 until the true cost decreases enough (Armijo)."""
+        """Halve the step from 1/2 until the true cost decreases enough (Armijo); if none
+        does (round-off), the full step (the next QP decides convergence, not this)."""
         step = 0.5
         for _ in range(MAX_HALVINGS):
             if self.problem.cost(moves + step * direction) <= current + ARMIJO * step * slope \
                     + slack:
-                break
+                return step
             step *= 0.5
-        return step
+        return 1.0
 
 
 class IpoptNLP:
@@ -240,8 +251,9 @@ class IpoptNLP:
         psi, u_prev = par[0], par[1]
         sn, cs = par[2:2 + p], par[2 + p:2 + 2 * p]
         off, target = par[2 + 2 * p:2 + 3 * p], par[2 + 3 * p:]
-        x = y = 0.0
-        cost = 0.0
+        x: Any = 0.0
+        y: Any = 0.0
+        cost: Any = 0.0
         for i in range(p):
             u = moves[min(i, m - 1)]
             x = x + tv * ca.cos(psi + u)
@@ -252,7 +264,7 @@ class IpoptNLP:
             cost = cost + weights.input**2 * u**2
         rate = ca.vertcat(moves[0] - u_prev, moves[1:] - moves[:-1])
         cost = cost + weights.input_rate**2 * ca.sumsqr(rate)
-        nlp = {"x": moves, "p": par, "f": cost, "g": rate}
+        nlp: dict[str, Any] = {"x": moves, "p": par, "f": cost, "g": rate}
         self._solver = ca.nlpsol("nmpc", "ipopt", nlp, dict(IPOPT_OPTIONS))
         self._cost = ca.Function("cost", [moves, par], [cost])
         self._bounds = (np.full(m, -limits.beta_max), np.full(m, limits.beta_max),
