@@ -1,9 +1,10 @@
-"""Per-step controller latency: fast path (condensed + DAQP) against the CVXPY path.
+"""Per-step controller latency: fast path (condensed + DAQP) against the CVXPY path, and
+nonlinear MPC (SQP on the fast path, CasADi + IPOPT, and do-mpc when it is installed).
 
 The latency is what :meth:`HorizonController.step` times and the run logs as
 ``solve_time_s``: model update + QP build + solve, measured with ``time.perf_counter`` over
 closed-loop steps after a warm-up. Run ``python benchmarks/step_latency.py [--steps N]
-[--quick] [--reference sine|track]``.
+[--quick] [--reference sine|track] [--nmpc-only]``.
 """
 
 from __future__ import annotations
@@ -36,14 +37,23 @@ WARMUP = 50
 TARGET_MEDIAN_US = 100.0
 TARGET_P95_US = 300.0
 TARGET_TOTAL_S = 0.2
+#: nmpc targets at p = 20: SQP median <= 5x position/trajectory's, IPOPT >= 30x slower
+TARGET_SQP_OVER_LTV = 5.0
+TARGET_IPOPT_OVER_SQP = 30.0
+NMPC: dict[str, dict[str, Any]] = {
+    "nmpc/sqp": {"model": "nmpc"},
+    "nmpc/rti": {"model": "nmpc", "nmpc": {"max_iterations": 1}},
+    "nmpc/ipopt": {"model": "nmpc", "solver": "ipopt"},
+}
+CONTROLLERS_ALL = {**CONTROLLERS, **NMPC}
 
 
 def spec_for(name: str, reference: str, solver: str, steps: int, horizon: int = 20,
              ) -> ExperimentSpec:
     return validate_data({
         "name": "bench",
-        "controller": {**CONTROLLERS[name], "ts": TS, "horizon": horizon,
-                       "control_horizon": 5, "solver": solver},
+        "controller": {"ts": TS, "horizon": horizon, "control_horizon": 5, "solver": solver,
+                       **CONTROLLERS_ALL[name]},
         "reference": {"shape": reference},
         "simulation": {"duration": steps * TS},
     })
@@ -62,6 +72,64 @@ def latencies(name: str, reference: str, solver: str, steps: int, horizon: int =
     """Per-step solve_time_s (us) of a closed loop, warm-up (and the first step's setup)
     dropped."""
     return closed_loop_us(name, reference, solver, steps, horizon)[WARMUP:]
+
+
+def nmpc_loop(name: str, reference: str, steps: int, horizon: int,
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Step times (us) and solver iterations (SQP iterations; IPOPT's for ipopt) of an nmpc
+    closed loop, warm-up dropped."""
+    resolved = resolve(spec_for(name, reference, "default", steps + WARMUP, horizon), Path())
+    run = simulate(resolved.spec, resolved.reference)
+    us = np.asarray(run.data["solve_time_s"], dtype=float)[WARMUP:] * 1e6
+    key = "iterations" if name == "nmpc/ipopt" else "sqp_iterations"
+    return us, np.asarray(run.data[key], dtype=float)[WARMUP:]
+
+
+def do_mpc_us(reference: str, steps: int, horizon: int) -> np.ndarray | None:
+    """do-mpc's step time (us) on this NLP, or None when do-mpc is not installed."""
+    try:
+        from benchmarks_do_mpc import closed_loop_us as do_mpc_loop  # type: ignore[import-not-found]
+    except ImportError:
+        return None
+    return np.asarray(do_mpc_loop(reference, steps, horizon, TS))
+
+
+def nmpc_tables(ref: str, steps: int, ipopt_steps: int) -> bool:
+    """The nmpc rows; returns whether the p = 20 targets are met."""
+    rows = []
+    met = True
+    for p in (20, 40, 80):
+        n = steps if p == 20 else max(steps // 4, 100)
+        ni = ipopt_steps if p == 20 else max(ipopt_steps // 4, 25)
+        ltv = stats(latencies("position/trajectory", ref, "daqp", n, p))
+        sqp, sqp_it = nmpc_loop("nmpc/sqp", ref, n, p)
+        rti, _ = nmpc_loop("nmpc/rti", ref, n, p)
+        ipo, ipo_it = nmpc_loop("nmpc/ipopt", ref, ni, p)
+        s, r, i = stats(sqp), stats(rti), stats(ipo)
+        over_ltv, speedup = s[0] / ltv[0], i[0] / s[0]
+        ok = over_ltv <= TARGET_SQP_OVER_LTV and speedup >= TARGET_IPOPT_OVER_SQP
+        if p == 20:
+            met &= ok
+        rows.append([str(p), f"{ltv[0]:.0f}/{ltv[1]:.0f}", f"{r[0]:.0f}/{r[1]:.0f}",
+                     f"{s[0]:.0f}/{s[1]:.0f}",
+                     f"{np.median(sqp_it):.0f}/{np.percentile(sqp_it, 95):.0f}/"
+                     f"{np.max(sqp_it):.0f}",
+                     f"{i[0]:.0f}/{i[1]:.0f}",
+                     f"{np.median(ipo_it):.0f}/{np.percentile(ipo_it, 95):.0f}",
+                     f"{over_ltv:.1f}x", f"{speedup:.0f}x",
+                     ("yes" if ok else "NO") if p == 20 else "-"])
+    table(f"NMPC per-step latency, median/p95 us (reference {ref}, m = 5); iterations "
+          f"median/p95(/max); target at p = 20: SQP <= {TARGET_SQP_OVER_LTV:g}x pos/traj and"
+          f" IPOPT >= {TARGET_IPOPT_OVER_SQP:g}x SQP",
+          ["p", "pos/traj", "nmpc rti", "nmpc sqp", "sqp iters", "ipopt", "ipopt iters",
+           "sqp/ltv", "ipopt/sqp", "target"], rows)
+    dm = do_mpc_us(ref, max(ipopt_steps // 4, 25), 20)
+    if dm is None:
+        print("do-mpc: not installed, not timed (pip install do-mpc to include it)")
+    else:
+        print(f"do-mpc at p = 20: median {np.median(dm):.0f} us, p95 "
+              f"{np.percentile(dm, 95):.0f} us")
+    return met
 
 
 def stats(us: np.ndarray) -> tuple[float, float, float]:
@@ -110,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cvxpy-steps", type=int, default=200, help="CVXPY steps per controller")
     ap.add_argument("--quick", action="store_true", help="few steps (smoke run)")
     ap.add_argument("--reference", default="sine", choices=["sine", "track"])
+    ap.add_argument("--ipopt-steps", type=int, default=200, help="IPOPT steps at p = 20")
+    ap.add_argument("--nmpc-only", action="store_true", help="only the nmpc tables")
     args = ap.parse_args(argv)
     steps, cvx_steps = args.steps, args.cvxpy_steps
     if args.quick:
@@ -120,6 +190,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"p = 20, m = 5, Ts = {TS}, reference {ref}; {steps} fast steps, {cvx_steps} CVXPY"
           f" steps per controller after {WARMUP} warm-up steps; times in us")
 
+    if args.nmpc_only:
+        ipopt_steps = min(args.ipopt_steps, 50) if args.quick else args.ipopt_steps
+        met = nmpc_tables(ref, steps, ipopt_steps)
+        print(f"\nnmpc targets met: {'yes' if met else 'NO'}   "
+              f"(benchmark wall time {time.perf_counter() - t_start:.0f} s)")
+        return 0
     rows = []
     met = True
     for name in CONTROLLERS:
@@ -163,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
                          ("yes" if ok else "NO") if name in LTV else "-"])
     table("Whole 1000-step closed loop (plots off): total_time_s, of which controller steps",
           ["controller", "total s", "steps s", "rest s", "<= 0.2 s"], run_rows)
+    ipopt_steps = min(args.ipopt_steps, 50) if args.quick else args.ipopt_steps
+    nmpc_met = nmpc_tables(ref, steps, ipopt_steps)
+    print(f"nmpc targets met: {'yes' if nmpc_met else 'NO'}")
+    met &= nmpc_met
     print(f"\nall targets met: {'yes' if met else 'NO'}   "
           f"(benchmark wall time {time.perf_counter() - t_start:.0f} s)")
     return 0

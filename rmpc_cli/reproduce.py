@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from rmpc_cli import future_work
 from rmpc_cli.executors import Executor
 from rmpc_cli.report import (
     PAPER_TABLE2,
@@ -65,6 +66,7 @@ for _model, _values in PAPER_TABLE2.items():
         f"Table 2 ({_model}): SSD {_values['ssd_m2']} m^2, "
         f"{_values['time_per_iteration_s']} s per iteration, "
         f"{_values['total_time_s']} s in total.")
+FINDINGS.update(future_work.FINDINGS)
 #: experiments whose finding compares them with another one
 COMPARE = {"fig3_step_noise_revised": "fig3_step_noise_original",
            "fig4_sine_noise_revised": "fig4_sine_noise_original"}
@@ -230,6 +232,7 @@ def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
                   f"- **We find:** {measured_text(pl, by_name, entries)}", ""]
         for caption, path in shown:
             lines += [f"![{caption}]({path.relative_to(report).as_posix()})", ""]
+    lines += future_work.report_section(by_name)
     atomic_write_text(report / "REPORT.md", "\n".join(lines))
     return report
 

@@ -44,16 +44,22 @@ from rmpc_cli.references.base import Window, unwrap_near
 ARMIJO = 1e-4
 MAX_HALVINGS = 30
 #: IPOPT settings that make it agree with the converged SQP to 1e-6 rad (docs/nmpc.md).
-#: Measured on 200 random steps: tol 1e-10 with bound_relax_factor 0 agrees to 2.4e-9 rad;
-#: tol 1e-12 ends 1% of them "Search_Direction_Becomes_Too_Small" far from the optimum
+#: At tol 1e-12 IPOPT often stops with "Search_Direction_Becomes_Too_Small" (it cannot reach
+#: 1e-12 in floating point): see :data:`KKT_ACCEPT`
 IPOPT_OPTIONS: dict[str, Any] = {
-    "ipopt.tol": 1e-10,
+    "ipopt.tol": 1e-12,
     "ipopt.bound_relax_factor": 0.0,
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "ipopt.max_iter": 500,
     "print_time": False,
 }
+#: An IPOPT stop short of ``tol`` for round-off ("Search_Direction_Becomes_Too_Small",
+#: "Solved_To_Acceptable_Level") counts as converged when its last iterate's primal and dual
+#: infeasibility are both at most this. Measured on the track's closed loop (1127 steps)
+#: such stops agree with a 1e-13-converged SQP to 1.1e-8 rad; plain successes to 8e-10.
+KKT_ACCEPT = 1e-8
+ROUND_OFF_STOPS = ("Search_Direction_Becomes_Too_Small", "Solved_To_Acceptable_Level")
 
 
 class StepProblem:
@@ -299,12 +305,22 @@ class IpoptNLP:
         moves = np.asarray(out["x"], dtype=float).ravel()
         if not np.all(np.isfinite(moves)):
             return QPSolution(None, "failed", iters), 0, math.nan
-        if stats.get("success", False):
+        status = stats.get("return_status", "")
+        if stats.get("success", False) or (status in ROUND_OFF_STOPS
+                                            and _kkt_residual(stats) <= KKT_ACCEPT):
             return QPSolution(moves, "optimal", iters), 0, math.nan
-        if stats.get("return_status") in ("Solved_To_Acceptable_Level",
-                                          "Maximum_Iterations_Exceeded"):
+        if status in (*ROUND_OFF_STOPS, "Maximum_Iterations_Exceeded"):
             return QPSolution(moves, "inaccurate", iters), 0, math.nan
         return QPSolution(None, "failed", iters), 0, math.nan
+
+
+def _kkt_residual(stats: dict[str, Any]) -> float:
+    """The larger of IPOPT's last primal and dual infeasibility (inf when not reported)."""
+    history = stats.get("iterations") or {}
+    try:
+        return max(float(history["inf_pr"][-1]), float(history["inf_du"][-1]))
+    except (KeyError, IndexError, TypeError, ValueError):
+        return math.inf
 
 
 class NonlinearMPC(HorizonController):
