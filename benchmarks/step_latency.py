@@ -87,10 +87,13 @@ def nmpc_loop(name: str, reference: str, steps: int, horizon: int,
 
 def do_mpc_us(reference: str, steps: int, horizon: int) -> np.ndarray | None:
     """do-mpc's step time (us) on this NLP, or None when do-mpc is not installed."""
-    try:
-        from benchmarks_do_mpc import closed_loop_us as do_mpc_loop  # type: ignore[import-not-found]
-    except ImportError:
+    import importlib.util
+
+    if importlib.util.find_spec("do_mpc") is None:
         return None
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from do_mpc_nlp import closed_loop_us as do_mpc_loop
+
     return np.asarray(do_mpc_loop(reference, steps, horizon, TS))
 
 
@@ -123,12 +126,14 @@ def nmpc_tables(ref: str, steps: int, ipopt_steps: int) -> bool:
           f" IPOPT >= {TARGET_IPOPT_OVER_SQP:g}x SQP",
           ["p", "pos/traj", "nmpc rti", "nmpc sqp", "sqp iters", "ipopt", "ipopt iters",
            "sqp/ltv", "ipopt/sqp", "target"], rows)
-    dm = do_mpc_us(ref, max(ipopt_steps // 4, 25), 20)
+    dm = do_mpc_us(ref, max(ipopt_steps // 2, 25), 20)
     if dm is None:
         print("do-mpc: not installed, not timed (pip install do-mpc to include it)")
     else:
-        print(f"do-mpc at p = 20: median {np.median(dm):.0f} us, p95 "
-              f"{np.percentile(dm, 95):.0f} us")
+        sqp20 = float(rows[0][3].split("/")[0])
+        print(f"do-mpc at p = 20 (m = p, its NLP; benchmarks/do_mpc_nlp.py): median "
+              f"{np.median(dm):.0f} us, p95 {np.percentile(dm, 95):.0f} us = "
+              f"{np.median(dm) / sqp20:.0f}x the nmpc SQP median")
     return met
 
 

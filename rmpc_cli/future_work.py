@@ -210,20 +210,27 @@ def study_table(results: Path) -> str:
     controller, and nmpc's SSD relative to the best successive linearization: position
     current or trajectory, or velocity)."""
     cells: dict[tuple[str, ...], dict[str, float]] = {}
+    flags: dict[tuple[str, ...], dict[str, str]] = {}
     for label, name in STUDY.items():
-        for row in _summary(results, name):
-            key = tuple(row.get(k, "") for k in STUDY_KEYS)
-            cells.setdefault(key, {})[label] = (_num(row.get("ssd_m2"))
-                                                if row.get("status") == "ok" else math.nan)
-    head = ["path", "noise", "lr_scale", "Ts", *STUDY, "nmpc / best linearized"]
+        for summary in _summary(results, name):
+            key = tuple(summary.get(k, "") for k in STUDY_KEYS)
+            cells.setdefault(key, {})[label] = _num(summary.get("ssd_m2"))
+            bad = int(_num(summary.get("solver_failures")) or 0) + int(
+                _num(summary.get("solver_inaccurate")) or 0)
+            if summary.get("status") != "ok" or bad:
+                flags.setdefault(key, {})[label] = f" ({summary.get('status')}: {bad} steps)"
+    head = ["path", "noise", "lr_scale", "Ts", *STUDY, "nmpc / pos-traj",
+            "nmpc / best linearized"]
     linearized = ("position/current", "position/trajectory", "velocity")
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key in sorted(cells, key=lambda k: (k[0], _num(k[3]), _num(k[1]), -_num(k[2]))):
-        row = cells[key]
-        lin = [row.get(c, math.nan) for c in linearized]
+        ssd = cells[key]
+        lin = [ssd.get(c, math.nan) for c in linearized]
         best = min((v for v in lin if math.isfinite(v)), default=math.nan)
-        ratio = row.get("nmpc (SQP)", math.nan) / best if best else math.nan
-        vals = [f"{row[c]:.4g}" if math.isfinite(row.get(c, math.nan)) else "n/a"
-                for c in STUDY]
-        out.append("| " + " | ".join([*key, *vals, f"{ratio:.3f}"]) + " |")
+        ours = ssd.get("nmpc (SQP)", math.nan)
+        vals = [(f"{ssd[c]:.4g}" if math.isfinite(ssd.get(c, math.nan)) else "n/a")
+                + flags.get(key, {}).get(c, "") for c in STUDY]
+        ratios = [f"{ours / ref:.3f}" if ref else "n/a"
+                  for ref in (ssd.get("position/trajectory", math.nan), best)]
+        out.append("| " + " | ".join([*key, *vals, *ratios]) + " |")
     return "\n".join(out) + "\n"

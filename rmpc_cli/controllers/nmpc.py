@@ -148,6 +148,7 @@ class SQP:
         self.kernel = PositionKernel(hz, bike, ts, qp)
         self.max_iterations = max_iterations
         self.tolerance = tolerance
+        self._rate0 = weights.input_rate**2  # the cost's (w_du u_prev)^2 term, per rad^2
 
     def solve(self, start: FloatArray, measured: FloatArray, window: Window,
               u_prev: float) -> tuple[QPSolution, int, float]:
@@ -161,16 +162,13 @@ class SQP:
         cost there (the linearization is exact at its own point), so the line search needs a
         forward simulation only when it backtracks.
         """
-        qp, problem = self.qp, self.problem
+        qp = self.qp
         rti = self.max_iterations == 1
-        # the line search needs feasible iterates (then every later one is: a convex
-        # combination of feasible points); the RTI linearizes along the plan as it is
-        moves = start if rti else self._feasible(start, u_prev)
-        hess, grad, current = self._model(moves, measured, window, u_prev, not rti)
-        if not rti:
-            problem.set(measured, window, u_prev)
+        moves = start
+        hess, grad, current = self._model(moves, measured, window, u_prev, False)
         qp_iters = 0
         norm = math.inf
+        unset = True  # the forward-simulation cost is set up only when a step backtracks
         for it in range(1, self.max_iterations + 1):
             sol = qp.solve_matrices(hess, grad, u_prev)
             qp_iters += sol.iterations
@@ -185,27 +183,24 @@ class SQP:
                 # the real-time iteration takes the full step; so does a converged one
                 status = "optimal" if norm <= self.tolerance else "inaccurate"
                 return QPSolution(sol.u, status, qp_iters), it, norm
-            slope = min(float(np.dot(np.dot(hess, moves) + grad, direction)), 0.0)
-            slack = 1e-13 * (1.0 + abs(current))  # round-off of the cost near the optimum
             trial_moves = sol.u
-            hess, grad, trial = self._model(trial_moves, measured, window, u_prev, True)
-            if trial > current + ARMIJO * slope + slack:
-                step = self._backtrack(moves, direction, current, slope, slack)
-                trial_moves = moves + step * direction
-                hess, grad, trial = self._model(trial_moves, measured, window, u_prev, True)
-            moves, current = trial_moves, trial
+            hess_t, grad_t, trial = self._model(trial_moves, measured, window, u_prev, True)
+            # The first step is the real-time iteration's full step (the warm start need not
+            # be feasible, so no descent is promised there); from then on every iterate is
+            # feasible and the step must decrease the true cost enough (Armijo)
+            if it > 1:
+                slope = min(float(np.dot(np.dot(hess, moves) + grad, direction)), 0.0)
+                slack = 1e-13 * (1.0 + abs(current))  # round-off of the cost near optimum
+                if trial > current + ARMIJO * slope + slack:
+                    if unset:
+                        self.problem.set(measured, window, u_prev)
+                        unset = False
+                    step = self._backtrack(moves, direction, current, slope, slack)
+                    trial_moves = moves + step * direction
+                    hess_t, grad_t, trial = self._model(trial_moves, measured, window, u_prev,
+                                                        True)
+            moves, current, hess, grad = trial_moves, trial, hess_t, grad_t
         return QPSolution(moves, "inaccurate", qp_iters), self.max_iterations, norm
-
-    def _feasible(self, moves: FloatArray, u_prev: float) -> FloatArray:
-        """``moves`` (m,) clipped in order onto the rate and then the input bounds (a
-        feasible point; the shifted previous plan is already one, up to round-off)."""
-        st = self.qp.structure
-        out = moves.copy()
-        last = u_prev
-        for i in range(out.shape[0]):
-            value = min(max(float(out[i]), last - st.dbeta_max), last + st.dbeta_max)
-            last = out[i] = min(max(value, -st.beta_max), st.beta_max)
-        return out
 
     def _model(self, moves: FloatArray, measured: FloatArray, window: Window, u_prev: float,
                with_cost: bool) -> tuple[FloatArray, FloatArray, float]:
@@ -217,11 +212,15 @@ class SQP:
         if not with_cost:
             return hess, grad, math.nan
         # cost = 1/2 [1, U]' Gram [1, U] + U' C U + rate terms in u_prev (see CondensedQP)
-        free = float(np.dot(lat[:, 0], lat[:, 0]))
+        col = lat[:, 0]
+        free = np.dot(col, col)
         if head is not None:
-            free += float(np.dot(head[:, 0], head[:, 0]))
-        quad = float(np.dot(moves, 0.5 * np.dot(hess, moves) + grad))
-        return hess, grad, 0.5 * free + quad + self.problem.wd2 * u_prev * u_prev
+            col = head[:, 0]
+            free += np.dot(col, col)
+        half = np.dot(hess, moves)
+        half *= 0.5
+        half += grad
+        return hess, grad, float(0.5 * free + np.dot(moves, half)) + self._rate0 * u_prev**2
 
     def _backtrack(self, moves: FloatArray, direction: FloatArray, current: float,
                    slope: float, slack: float) -> float:
