@@ -38,6 +38,8 @@ FINDINGS = {
 #: a steering move within this fraction of Ts * max_steer_rate counts as rate-limited (the
 #: slip-angle bound keeps steering moves just under the limit: d beta / d delta > l_r / l)
 RATE_LIMITED = 0.99
+#: two runs "steer alike" while their steering angles differ by at most this, rad
+ALIKE = 1e-3
 #: the study of experiments/nmpc/: column label -> experiment name
 STUDY = {
     "position/current": "nmpc_position_current",
@@ -65,6 +67,18 @@ def rate_limited_share(folder: Path) -> float:
     limit = float(spec["vehicle"]["max_steer_rate"]) * float(spec["controller"]["ts"])
     moves = np.abs(np.diff(delta, prepend=start))
     return float(np.mean(moves >= RATE_LIMITED * limit)) if len(moves) else math.nan
+
+
+def identical_prefix(folder: Path, other: Path, tol: float = 1e-9) -> tuple[int, float]:
+    """How many leading steps two runs steer alike (``|delta_a - delta_b| <= tol`` rad),
+    and the time that covers (s)."""
+    a = np.asarray(read_trajectory(folder / TRAJECTORY_FILE)["delta"], dtype=float)
+    b = np.asarray(read_trajectory(other / TRAJECTORY_FILE)["delta"], dtype=float)
+    n = min(len(a), len(b))
+    differ = np.flatnonzero(np.abs(a[:n] - b[:n]) > tol)
+    count = int(differ[0]) if len(differ) else n
+    spec = yaml.safe_load((folder / SPEC_FILE).read_text(encoding="utf-8"))
+    return count, count * float(spec["controller"]["ts"])
 
 
 def sqp_iterations(folder: Path) -> tuple[float, float]:
@@ -128,45 +142,57 @@ def nmpc_answer(records: Sequence[Record], current: Record | None = None) -> lis
 
 def alpha_answer(records: Sequence[Record]) -> list[str]:
     """Sentences answering question 2 from the ``future_alpha_velocity`` records (labels
-    ``alpha`` and ``noise``; each with its ``folder`` for the rate-limit share)."""
+    ``alpha`` and ``noise``; each with its ``folder`` for the steering it applied).
+
+    Two measurements per alpha: the share of steps at the steering-rate limit, and for how
+    many leading steps its steering stays within :data:`ALIKE` rad of the largest alpha's.
+    """
     lines = []
     for noise in sorted({_num(r.get("noise")) for r in records}):
-        group = sorted((r for r in records if _num(r.get("noise")) == noise),
+        group = sorted((r for r in records if _num(r.get("noise")) == noise and "folder" in r),
                        key=lambda r: _num(r.get("alpha")))
+        if len(group) < 2:
+            continue
         alphas = [_num(r.get("alpha")) for r in group]
         ssd = [_num(r.get("ssd_m2")) for r in group]
-        share = [rate_limited_share(Path(r["folder"])) if "folder" in r else math.nan
-                 for r in group]
-        if not group:
-            continue
+        folders = [Path(r["folder"]) for r in group]
+        share = [rate_limited_share(f) for f in folders]
+        alike = [identical_prefix(f, folders[-1], ALIKE)[0] for f in folders]
+        steps = int(_num(group[-1].get("steps")))
         cond = "Without noise" if noise == 0 else f"With {noise:g} m noise on y"
-        top = max(share)
-        # the rate limit governs from the smallest alpha on which every larger alpha keeps
-        # the steering at its limit on at least half as many steps as the most limited run
-        start = len(group)
-        for i in range(len(group) - 1, -1, -1):
-            if top > 0 and share[i] >= 0.5 * top:
-                start = i
-            else:
-                break
         best = int(np.nanargmin(ssd))
-        text = (f"{cond}: SSD {ssd[0]:.4g} m^2 at alpha {alphas[0]:g} (steering at its rate"
-                f" limit on {share[0] * 100:.0f}% of the steps), lowest {ssd[best]:.4g} at alpha"
-                f" {alphas[best]:g}, {ssd[-1]:.4g} at alpha {alphas[-1]:g}")
-        if start < len(group):
-            band = ssd[start:]
-            lo, hi = min(band), max(band)
-            text += (f". For alpha >= {alphas[start]:g} the steering is at its rate limit on"
-                     f" {min(share[start:]) * 100:.0f}-{max(share[start:]) * 100:.0f}% of the"
-                     f" steps and SSD stays between {lo:.4g} and {hi:.4g}"
-                     f" (spread {(hi / lo - 1.0) * 100.0:.0f}%): there the rate limit, not"
-                     " alpha, shapes the response")
-            if start > 0:
-                below = ", ".join(f"{s:.4g} at {a:g}" for a, s in
-                                  zip(alphas[:start], ssd[:start], strict=True))
-                text += f"; below it alpha changes the response ({below})"
+        text = (f"{cond}: SSD " + ", ".join(f"{v:.4g}" for v in ssd) + " m^2 at alpha "
+                + ", ".join(f"{a:g}" for a in alphas) + f" (lowest at {alphas[best]:g});"
+                " steering at its rate limit on " + ", ".join(f"{v * 100:.0f}%" for v in share)
+                + " of the steps; steering within 1e-3 rad of alpha"
+                f" {alphas[-1]:g}'s for the first " + ", ".join(map(str, alike[:-1]))
+                + f" of {steps} steps")
+        # the smallest alpha from which every larger one steers alike the whole run
+        same = len(group) - 1
+        while same > 0 and alike[same - 1] >= steps:
+            same -= 1
+        if same < len(group) - 1:
+            text += (f". For alpha >= {alphas[same]:g} the steering never differs from alpha"
+                     f" {alphas[-1]:g}'s by more than 1e-3 rad (SSD {min(ssd[same:]):.4g} to"
+                     f" {max(ssd[same:]):.4g}; rate-limited on {min(share[same:]) * 100:.0f}-"
+                     f"{max(share[same:]) * 100:.0f}% of the steps): alpha is irrelevant"
+                     " there")
+            if max(share[same:]) < 0.05:
+                text += (", and not because of the rate limit: the move weight W_du/alpha has"
+                         " become negligible next to W_y alpha")
+            else:
+                text += ": the rate limit decides the moves"
+            if same > 0:
+                text += (f"; below it alpha changes the response (SSD {ssd[0]:.4g} at alpha"
+                         f" {alphas[0]:g})")
         else:
-            text += "; the rate limit never governs this response"
+            limited = [a for a, v in zip(alphas, share, strict=True) if v >= 0.25]
+            text += ". No two alphas steer alike over the whole run"
+            if limited:
+                first = alphas.index(limited[0])
+                text += (f"; from alpha {limited[0]:g} on the steering is at its rate limit on"
+                         " a quarter of the steps or more, yet alpha still changes the"
+                         f" response (SSD {min(ssd[first:]):.4g} to {max(ssd[first:]):.4g})")
         lines.append(text + ".")
     return lines
 

@@ -35,20 +35,29 @@ def test_rate_limited_share_counts_moves_at_the_limit(tmp_path: Path) -> None:
     assert future_work.rate_limited_share(folder) == pytest.approx(0.5)
 
 
-def test_alpha_answer_finds_where_the_rate_limit_governs(tmp_path: Path) -> None:
+def test_alpha_answer_finds_where_alpha_stops_mattering(tmp_path: Path) -> None:
     limited = [0.1 * (k + 1) * 0.999 for k in range(4)] + [0.4] * 4   # 4 of 8 at the limit
     relaxed = [0.01 * (k + 1) for k in range(8)]                      # none
     records: list[dict[str, Any]] = []
-    for alpha, ssd, deltas in [(0.02, 0.9, relaxed), (0.1, 0.5, relaxed[:4] + limited[4:]),
+    for alpha, ssd, deltas in [(0.02, 0.9, relaxed), (0.1, 0.5, [2 * d for d in relaxed]),
                                (1.0, 0.41, limited), (5.0, 0.43, limited)]:
-        records.append({"alpha": alpha, "noise": 0.0, "ssd_m2": ssd,
+        records.append({"alpha": alpha, "noise": 0.0, "ssd_m2": ssd, "steps": 8,
                         "folder": fake_run(tmp_path / f"a{alpha}", deltas)})
     (text,) = future_work.alpha_answer(records)
-    assert text.startswith("Without noise: SSD 0.9 m^2 at alpha 0.02 (steering at its rate"
-                           " limit on 0% of the steps), lowest 0.41 at alpha 1")
-    assert "For alpha >= 1 the steering is at its rate limit on 50-50% of the steps" in text
-    assert "SSD stays between 0.41 and 0.43 (spread 5%)" in text
-    assert "below it alpha changes the response (0.9 at 0.02, 0.5 at 0.1)" in text
+    assert text.startswith("Without noise: SSD 0.9, 0.5, 0.41, 0.43 m^2 at alpha 0.02, 0.1,"
+                           " 1, 5 (lowest at 1); steering at its rate limit on 0%, 0%, 50%, 50%"
+                           " of the steps; steering within 1e-3 rad of alpha 5's for the first"
+                           " 0, 0, 8 of 8 steps")
+    assert ("For alpha >= 1 the steering never differs from alpha 5's by more than 1e-3 rad"
+            " (SSD 0.41 to 0.43; rate-limited on 50-50% of the steps): alpha is irrelevant"
+            " there: the rate limit decides the moves; below it alpha changes the response"
+            " (SSD 0.9 at alpha 0.02).") in text
+    # the same runs, the largest alpha steering otherwise: nothing steers alike any more
+    records[-1]["folder"] = fake_run(tmp_path / "other", [-d for d in limited])
+    (text,) = future_work.alpha_answer(records)
+    assert text.endswith("No two alphas steer alike over the whole run; from alpha 1 on the"
+                         " steering is at its rate limit on a quarter of the steps or more,"
+                         " yet alpha still changes the response (SSD 0.41 to 0.43).")
 
 
 def test_nmpc_answer_states_the_comparison_and_a_verdict() -> None:
@@ -90,5 +99,5 @@ def test_reproduce_answers_both_questions_from_its_runs(tmp_path: Path) -> None:
     with (tmp_path / "results" / "future_alpha_velocity" / "summary.csv").open() as fh:
         alpha = [r for r in csv.DictReader(fh) if r["noise"] == "0.05"]
     assert len(alpha) == 8
-    assert f"With 0.05 m noise on y: SSD {float(alpha[0]['ssd_m2']):.4g} m^2 at alpha 0.02" \
-        in text
+    listed = ", ".join(f"{float(r['ssd_m2']):.4g}" for r in alpha)
+    assert f"With 0.05 m noise on y: SSD {listed} m^2 at alpha 0.02, 0.05," in text

@@ -178,7 +178,7 @@ class SQP:
                 # keep the last (feasible) iterate: usable, but not converged
                 return QPSolution(moves, "inaccurate", qp_iters), it - 1, norm
             direction = sol.u - moves
-            norm = float(np.max(np.abs(direction)))
+            norm = float(np.abs(direction).max())
             if rti or norm <= self.tolerance:
                 # the real-time iteration takes the full step; so does a converged one
                 status = "optimal" if norm <= self.tolerance else "inaccurate"
