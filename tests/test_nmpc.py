@@ -142,7 +142,8 @@ def test_nlp_cost_equals_a_plain_evaluation() -> None:
         sqp = ctrl.method
         assert sqp is not None
         assert not isinstance(sqp, IpoptNLP)
-        _, _, from_maps = sqp._model(moves, measured, window, u_prev, True)
+        _, _, from_maps, _ = sqp._model(moves, float(measured[2]), measured, window, u_prev,
+                                        True)
         assert from_maps == pytest.approx(expected, rel=1e-9)
         assert expected > 0.0
 

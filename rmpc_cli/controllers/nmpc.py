@@ -149,6 +149,7 @@ class SQP:
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self._rate0 = weights.input_rate**2  # the cost's (w_du u_prev)^2 term, per rad^2
+        self._blocked = self.problem.blocked
 
     def solve(self, start: FloatArray, measured: FloatArray, window: Window,
               u_prev: float) -> tuple[QPSolution, int, float]:
@@ -165,7 +166,8 @@ class SQP:
         qp = self.qp
         rti = self.max_iterations == 1
         moves = start
-        hess, grad, current = self._model(moves, measured, window, u_prev, False)
+        psi0 = float(measured[2])
+        hess, grad, current, hu = self._model(moves, psi0, measured, window, u_prev, False)
         qp_iters = 0
         norm = math.inf
         unset = True  # the forward-simulation cost is set up only when a step backtracks
@@ -184,12 +186,13 @@ class SQP:
                 status = "optimal" if norm <= self.tolerance else "inaccurate"
                 return QPSolution(sol.u, status, qp_iters), it, norm
             trial_moves = sol.u
-            hess_t, grad_t, trial = self._model(trial_moves, measured, window, u_prev, True)
+            hess_t, grad_t, trial, hu_t = self._model(trial_moves, psi0, measured, window,
+                                                      u_prev, True)
             # The first step is the real-time iteration's full step (the warm start need not
             # be feasible, so no descent is promised there); from then on every iterate is
             # feasible and the step must decrease the true cost enough (Armijo)
             if it > 1:
-                slope = min(float(np.dot(np.dot(hess, moves) + grad, direction)), 0.0)
+                slope = min(float(np.dot(hu + grad, direction)), 0.0)  # grad J . d
                 slack = 1e-13 * (1.0 + abs(current))  # round-off of the cost near optimum
                 if trial > current + ARMIJO * slope + slack:
                     if unset:
@@ -197,30 +200,29 @@ class SQP:
                         unset = False
                     step = self._backtrack(moves, direction, current, slope, slack)
                     trial_moves = moves + step * direction
-                    hess_t, grad_t, trial = self._model(trial_moves, measured, window, u_prev,
-                                                        True)
-            moves, current, hess, grad = trial_moves, trial, hess_t, grad_t
+                    hess_t, grad_t, trial, hu_t = self._model(trial_moves, psi0, measured,
+                                                              window, u_prev, True)
+            moves, current, hess, grad, hu = trial_moves, trial, hess_t, grad_t, hu_t
         return QPSolution(moves, "inaccurate", qp_iters), self.max_iterations, norm
 
-    def _model(self, moves: FloatArray, measured: FloatArray, window: Window, u_prev: float,
-               with_cost: bool) -> tuple[FloatArray, FloatArray, float]:
-        """The QP ``(H, f)`` linearized along ``moves`` (m,) and the true cost there (NaN
-        unless ``with_cost``)."""
-        lat, head = self.kernel.trajectory_maps(float(measured[2]), moves[self.problem.blocked],
-                                                window, measured)
+    def _model(self, moves: FloatArray, psi0: float, measured: FloatArray, window: Window,
+               u_prev: float, with_cost: bool,
+               ) -> tuple[FloatArray, FloatArray, float, FloatArray]:
+        """The QP ``(H, f)`` linearized along ``moves`` (m,), the true cost there (NaN
+        unless ``with_cost``) and ``H @ moves`` (so the gradient there is ``H U + f``)."""
+        lat, head = self.kernel.trajectory_maps(psi0, moves[self._blocked], window, measured)
         hess, grad = self.qp.finish(lat, head, u_prev)
+        hu: FloatArray = np.dot(hess, moves)
         if not with_cost:
-            return hess, grad, math.nan
+            return hess, grad, math.nan, hu
         # cost = 1/2 [1, U]' Gram [1, U] + U' C U + rate terms in u_prev (see CondensedQP)
         col = lat[:, 0]
         free = np.dot(col, col)
         if head is not None:
             col = head[:, 0]
             free += np.dot(col, col)
-        half = np.dot(hess, moves)
-        half *= 0.5
-        half += grad
-        return hess, grad, float(0.5 * free + np.dot(moves, half)) + self._rate0 * u_prev**2
+        cost = 0.5 * (free + np.dot(moves, hu)) + np.dot(moves, grad)
+        return hess, grad, float(cost) + self._rate0 * u_prev**2, hu
 
     def _backtrack(self, moves: FloatArray, direction: FloatArray, current: float,
                    slope: float, slack: float) -> float:
