@@ -92,9 +92,13 @@ def do_mpc_us(reference: str, steps: int, horizon: int) -> np.ndarray | None:
     if importlib.util.find_spec("do_mpc") is None:
         return None
     sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import warnings
+
     from do_mpc_nlp import closed_loop_us as do_mpc_loop
 
-    return np.asarray(do_mpc_loop(reference, steps, horizon, TS))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # casadi's numpy notice, via do-mpc
+        return np.asarray(do_mpc_loop(reference, steps, horizon, TS))
 
 
 def nmpc_tables(ref: str, steps: int, ipopt_steps: int) -> bool:
