@@ -140,6 +140,12 @@ def nmpc_answer(records: Sequence[Record], current: Record | None = None) -> lis
     return lines
 
 
+def _span(values: Sequence[float], fmt: str) -> str:
+    """``lo to hi`` in format ``fmt``, or one value when they print alike."""
+    lo, hi = format(min(values), fmt), format(max(values), fmt)
+    return lo if lo == hi else f"{lo} to {hi}"
+
+
 def alpha_answer(records: Sequence[Record]) -> list[str]:
     """Sentences answering question 2 from the ``future_alpha_velocity`` records (labels
     ``alpha`` and ``noise``; each with its ``folder`` for the steering it applied).
@@ -173,10 +179,9 @@ def alpha_answer(records: Sequence[Record]) -> list[str]:
             same -= 1
         if same < len(group) - 1:
             text += (f". For alpha >= {alphas[same]:g} the steering never differs from alpha"
-                     f" {alphas[-1]:g}'s by more than 1e-3 rad (SSD {min(ssd[same:]):.4g} to"
-                     f" {max(ssd[same:]):.4g}; rate-limited on {min(share[same:]) * 100:.0f}-"
-                     f"{max(share[same:]) * 100:.0f}% of the steps): alpha is irrelevant"
-                     " there")
+                     f" {alphas[-1]:g}'s by more than 1e-3 rad (SSD {_span(ssd[same:], '.4g')};"
+                     f" rate-limited on {_span([v * 100 for v in share[same:]], '.0f')}% of"
+                     " the steps): alpha is irrelevant there")
             if max(share[same:]) < 0.05:
                 text += (", and not because of the rate limit: the move weight W_du/alpha has"
                          " become negligible next to W_y alpha")

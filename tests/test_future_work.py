@@ -49,7 +49,7 @@ def test_alpha_answer_finds_where_alpha_stops_mattering(tmp_path: Path) -> None:
                            " of the steps; steering within 1e-3 rad of alpha 5's for the first"
                            " 0, 0, 8 of 8 steps")
     assert ("For alpha >= 1 the steering never differs from alpha 5's by more than 1e-3 rad"
-            " (SSD 0.41 to 0.43; rate-limited on 50-50% of the steps): alpha is irrelevant"
+            " (SSD 0.41 to 0.43; rate-limited on 50% of the steps): alpha is irrelevant"
             " there: the rate limit decides the moves; below it alpha changes the response"
             " (SSD 0.9 at alpha 0.02).") in text
     # the same runs, the largest alpha steering otherwise: nothing steers alike any more

@@ -385,3 +385,20 @@ def test_nmpc_run_writes_its_columns_and_defaults(tmp_path: Path) -> None:
                                 "--no-plots"])
     assert again.exit_code == 0, again.output
     assert [p.name for p in (out / "n").iterdir() if not p.name.startswith(".")] == [folder.name]
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments" / "nmpc"
+
+
+@pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_nmpc_experiments_validate_and_run(path: Path, tmp_path: Path) -> None:
+    """Every study spec and every point of its sweep validates; a 1 s run of it works."""
+    from rmpc_cli.sweep import SweepParam, dotted_key, load_base, plan
+
+    data, base, source = load_base(path)
+    params = [SweepParam(k, dotted_key(k), list(v)) for k, v in data["sweep"].items()]
+    grid = plan(data, base, params, tmp_path, source)
+    assert len(grid.points) == math.prod(len(p.values) for p in params)
+    res = runner.invoke(app, ["run", str(path), "--set", "simulation.duration=1.0",
+                              "--no-plots", "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output

@@ -64,6 +64,21 @@ reference: {shape: sine, amplitude: 1.0, frequency: 0.15}
 disturbance: {output_noise_std: 0.05}
 simulation: {duration: 5.0}
 """,
+    "nmpc_sqp": """\
+name: contract_nmpc
+controller: {model: nmpc, ts: 0.2, horizon: 10}
+plant: {lr_scale: 0.8}
+reference: {shape: step, amplitude: 1.0, t_step: 0.5}
+disturbance: {output_noise_std: 0.02, seed: 5}
+simulation: {duration: 4.0}
+""",
+    "nmpc_ipopt": """\
+name: contract_nmpc_ipopt
+controller: {model: nmpc, solver: ipopt, ts: 0.1, horizon: 15}
+reference: {shape: sine, amplitude: 1.0, frequency: 0.2}
+disturbance: {output_noise_std: 0.02, seed: 5}
+simulation: {duration: 3.0}
+""",
 }
 
 runner = CliRunner()
@@ -293,7 +308,8 @@ def test_spec_yaml_is_fully_resolved(case: RunFiles) -> None:
     assert set(s["plant"]["initial"]) == {"x", "y", "psi", "delta"}
     assert set(s["controller"]) == {"model", "ts", "horizon", "control_horizon", "weights",
                                     "alpha", "alpha_rule", "linearize", "solver", "nmpc"}
-    assert s["controller"]["nmpc"] is None  # the nmpc block: null for the other models
+    # the nmpc block: filled in for nmpc, null for the other models
+    assert (s["controller"]["nmpc"] is None) == (s["controller"]["model"] != "nmpc")
     assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed"}
     assert isinstance(s["simulation"]["duration"], float)
     assert "preview" in s["reference"]
