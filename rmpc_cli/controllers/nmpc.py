@@ -17,9 +17,10 @@ Two solvers of the same NLP (see ``docs/nmpc.md``):
 
 - :class:`SQP` (``solver: default``): Gauss-Newton SQP on the fast condensed QP + DAQP path.
   Each iteration linearizes along the current iterate exactly as ``position`` with
-  ``linearize: trajectory`` does once (:meth:`PositionKernel.trajectory_maps`), solves that
-  QP, and takes a backtracking (Armijo) line search on the true NLP cost evaluated by forward
-  simulation. One iteration (``max_iterations: 1``) is the real-time iteration: the full QP
+  ``linearize: trajectory`` does once (:meth:`PositionKernel.trajectory_maps`) and solves
+  that QP. The first step is taken in full; every later one passes a backtracking (Armijo)
+  line search on the true NLP cost (from the maps, or by forward simulation when it
+  backtracks). One iteration (``max_iterations: 1``) is the real-time iteration: the full QP
   step from the shifted previous plan, which is the ``position``/``trajectory`` step.
 - :class:`IpoptNLP` (``solver: ipopt``): CasADi + IPOPT, built once as a function of the
   step's parameters, warm-started from the same shifted plan; the accuracy reference.
@@ -276,8 +277,6 @@ class IpoptNLP:
         self._cost = ca.Function("cost", [moves, par], [cost])
         self._bounds = (np.full(m, -limits.beta_max), np.full(m, limits.beta_max),
                         np.full(m, -limits.dbeta_max), np.full(m, limits.dbeta_max))
-        self._limits = limits
-        self.p = p
 
     def parameters(self, measured: FloatArray, window: Window, u_prev: float) -> FloatArray:
         """The parameter vector (2 + 4p,) of one step."""
