@@ -563,8 +563,12 @@ def load_spec(path: Path, overrides: list[str] | tuple[str, ...] = ()) -> Experi
 
 
 def spec_to_data(spec: ExperimentSpec) -> dict[str, Any]:
-    """The spec as plain JSON-compatible data (every key present)."""
-    return spec.model_dump(mode="json")
+    """The spec as plain JSON-compatible data (every key present; ``controller.nmpc`` only
+    for ``model: nmpc``, so the other models' resolved specs and run ids stay as they were)."""
+    data: dict[str, Any] = spec.model_dump(mode="json")
+    if data["controller"].get("nmpc") is None:
+        del data["controller"]["nmpc"]
+    return data
 
 
 def dump_yaml(data: dict[str, Any]) -> str:

@@ -306,10 +306,10 @@ def test_spec_yaml_is_fully_resolved(case: RunFiles) -> None:
     assert set(s["vehicle"]) == {"speed", "lf", "lr", "max_steer", "max_steer_rate"}
     assert set(s["plant"]) == {"integrator", "substeps", "lr_scale", "speed_scale", "initial"}
     assert set(s["plant"]["initial"]) == {"x", "y", "psi", "delta"}
+    # the nmpc block is there for nmpc only
+    nmpc = {"nmpc"} if s["controller"]["model"] == "nmpc" else set()
     assert set(s["controller"]) == {"model", "ts", "horizon", "control_horizon", "weights",
-                                    "alpha", "alpha_rule", "linearize", "solver", "nmpc"}
-    # the nmpc block: filled in for nmpc, null for the other models
-    assert (s["controller"]["nmpc"] is None) == (s["controller"]["model"] != "nmpc")
+                                    "alpha", "alpha_rule", "linearize", "solver", *nmpc}
     assert set(s["disturbance"]) == {"output_noise_std", "output_offset", "noise_on", "seed"}
     assert isinstance(s["simulation"]["duration"], float)
     assert "preview" in s["reference"]
