@@ -20,9 +20,12 @@ COLUMNS = (
 #: planned from (``x_est``, ``y_est`` m, ``psi_est`` rad; the measurement without an
 #: estimator) and ``d_est`` (rad, the bias estimate; NaN, written empty, without one).
 ESTIMATION_COLUMNS = ("slip_disturbance", "x_est", "y_est", "psi_est", "d_est")
-#: Every trajectory.csv column, in order.
+#: Every trajectory.csv column every run has, in order.
 TRAJECTORY_COLUMNS = COLUMNS + ESTIMATION_COLUMNS
-INT_COLUMNS = ("step", "iterations")
+#: Columns only some controllers log, after :data:`TRAJECTORY_COLUMNS` when present:
+#: ``nmpc``'s SQP iterations and final step norm (rad; NaN for ``solver: ipopt``).
+EXTRA_COLUMNS = ("sqp_iterations", "step_norm")
+INT_COLUMNS = ("step", "iterations", "sqp_iterations")
 STR_COLUMNS = ("status",)
 #: Float columns whose NaN means "not applicable" and is written as an empty cell.
 OPTIONAL_COLUMNS = ("d_est",)
@@ -58,4 +61,5 @@ class Run:
 
     def to_frame(self) -> dict[str, Any]:
         """The columns as a plain dict (e.g. ``pandas.DataFrame(run.to_frame())``)."""
-        return {name: self.data[name] for name in TRAJECTORY_COLUMNS if name in self.data}
+        return {name: self.data[name] for name in (*TRAJECTORY_COLUMNS, *EXTRA_COLUMNS)
+                if name in self.data}

@@ -62,6 +62,7 @@ def simulate(
     n_steps = step_count(spec)
     log = Recorder(TRAJECTORY_COLUMNS)
     biased = estimator.disturbance_model != "none"
+    extra_names = ctrl.extra_columns   # controller-specific columns (nmpc's SQP log)
 
     x, y, psi = plant.x, plant.y, plant.psi
     state = np.array([x, y, psi])
@@ -88,7 +89,8 @@ def simulate(
                 status=result.status, x_ref=err.x_ref, x_meas=mx, psi_meas=mpsi,
                 beta_cmd=result.beta, iterations=result.iterations, progress=err.progress,
                 slip_disturbance=slip_disturbance, x_est=ex, y_est=ey, psi_est=epsi,
-                d_est=estimator.bias)
+                d_est=estimator.bias,
+                **(dict(zip(extra_names, result.extra, strict=True)) if extra_names else {}))
         if on_step is not None:
             on_step(k + 1, n_steps)
         x, y, psi = plant.advance(beta)
