@@ -55,7 +55,7 @@ TABLE: dict[str, tuple[object, str]] = {
     "MAX_YAML_DEPTH": (MAX_YAML_DEPTH, "YAML nesting depth, aliases expanded"),
     "MAX_STEPS": (MAX_STEPS, "control steps per run, round(duration / ts)"),
     "MAX_MAGNITUDE": (MAX_MAGNITUDE, "|value| of any real number in a spec"),
-    "MIN_POSITIVE": (MIN_POSITIVE, "smallest value of a key that must be > 0"),
+    "MIN_POSITIVE": (MIN_POSITIVE, "smallest value of a key that must be > 0 (tolerances aside)"),
     "MAX_SWEEP_RUNS": (MAX_SWEEP_RUNS, "points per sweep grid (rmpc sweep --max-runs raises it)"),
     "MAX_NAME_CHARS": (MAX_NAME_CHARS, "length of name [chars]"),
     "MAX_ECHO_CHARS": (MAX_ECHO_CHARS, "longest value echoed in a message [chars]"),

@@ -50,6 +50,8 @@ Count = Annotated[int, NotBool, Field(ge=1, le=1000)]
 MODELS = ("baseline", "weight_tuning", "position", "velocity", "nmpc")
 SIGNAL_SHAPES = ("step", "sine")
 PATH_SHAPES = ("lane_change", "double_lane_change", "circle", "figure_eight", "waypoints", "track")
+#: Marks a strictly positive key that may be smaller than limits.MIN_POSITIVE (tolerances).
+TINY_OK = "tiny_ok"
 #: A cross-field error names its field as "@field: message" so it is reported at that key.
 FIELD_TAG = "@"
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -108,7 +110,8 @@ class NmpcOptions(_Block):
         20, description="SQP iterations per step at most (1 = the real-time iteration)"
     )
     tolerance: Annotated[float, NotBool, Field(gt=0.0, allow_inf_nan=False)] = Field(
-        1e-8, description="converged when the largest move change is at most this [rad]"
+        1e-8, description="converged when the largest move change is at most this [rad]",
+        json_schema_extra={TINY_OK: True},  # a numerical tolerance, not a physical size
     )
 
 

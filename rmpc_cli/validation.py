@@ -26,7 +26,14 @@ from rmpc_cli.errors import SpecError, UserError
 from rmpc_cli.experiment import Resolved, resolve
 from rmpc_cli.files import FileProblem, data_file, short
 from rmpc_cli.limits import MAX_MAGNITUDE, MAX_STEPS, MAX_SWEEP_RUNS, MIN_POSITIVE
-from rmpc_cli.spec import ExperimentSpec, Locator, WaypointsRef, spec_to_data, validate_data
+from rmpc_cli.spec import (
+    TINY_OK,
+    ExperimentSpec,
+    Locator,
+    WaypointsRef,
+    spec_to_data,
+    validate_data,
+)
 
 #: numeric trouble while building from the user's numbers is the input's fault
 _NUMERIC = (ArithmeticError, ValueError, np.linalg.LinAlgError)
@@ -76,6 +83,8 @@ def _tiny(model: BaseModel, path: tuple[str, ...] = ()) -> list[tuple[str, float
         if isinstance(value, BaseModel):
             out += _tiny(value, (*path, name))
         elif (isinstance(value, float) and value < MIN_POSITIVE
+              and not (isinstance(info.json_schema_extra, dict)
+                       and info.json_schema_extra.get(TINY_OK))
               and any(isinstance(m, annotated_types.Gt) and m.gt == 0 for m in info.metadata)):
             out.append((".".join((*path, name)), value))
     return out
