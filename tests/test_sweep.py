@@ -278,8 +278,10 @@ def test_results_are_identical_whatever_the_executor(spec_file: Path, tmp_path: 
     assert len(reference) == 5
     assert _snapshot(local) == reference
     dask_out = tmp_path / "dask"
+    # the dashboard on a free loopback port: None means the default 8787, which another
+    # process may hold (dask then warns, and warnings are errors here)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         result = sweep(*args, "--scheduler", cluster.scheduler_address, "--out",
                        str(dask_out))
     assert result.exit_code == 0, result.output
