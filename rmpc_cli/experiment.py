@@ -43,13 +43,17 @@ class Resolved:
         return data
 
 
-def resolve(spec: ExperimentSpec, base_dir: Path) -> Resolved:
+def resolve(spec: ExperimentSpec, base_dir: Path,
+            reference: Reference | None = None) -> Resolved:
     """Fill the defaults that depend on the reference: a path's start pose and duration.
 
+    ``reference``: the reference ``spec.reference`` builds, when the caller has it already
+    (a sweep shares one between its points: references are immutable).
     Raises :class:`~rmpc_cli.errors.UserError` if the reference cannot be built (e.g. a
     missing waypoints file).
     """
-    reference = build_reference(spec.reference, base_dir)
+    if reference is None:
+        reference = build_reference(spec.reference, base_dir)
     plant = spec.plant
     if plant.initial is None:
         pose = reference.initial_pose() or (0.0, 0.0, 0.0)
@@ -78,7 +82,8 @@ def execute(resolved: Resolved, on_step: ProgressCallback | None = None) -> tupl
     """Simulate a resolved spec; the run's spec is the resolved data (as on disk)."""
     run = simulate(resolved.spec, resolved.reference, on_step=on_step)
     run = Run(data=run.data, spec=resolved.data, info=run.info)
-    return run, compute_metrics(run)
+    half_width = resolved.reference.lane_half_width if resolved.reference.kind == "path" else None
+    return run, compute_metrics(run, half_width)
 
 
 def write_outcome(

@@ -63,6 +63,7 @@ class Vehicle(_Block):
         0.61, description="|delta_f| limit [rad]"
     )
     max_steer_rate: Positive = Field(0.5, description="|d delta_f / dt| limit [rad/s]")
+    width: Positive = Field(1.8, description="vehicle width, for lane keeping [m]")
 
 
 class InitialState(_Block):
@@ -168,6 +169,7 @@ class LaneChangeRef(_Ref):
     offset: Finite = Field(3.5, description="lateral offset [m]")
     start: NonNegative = Field(20.0, description="x where the change starts [m]")
     length: Positive = Field(30.0, description="longitudinal length of the change [m]")
+    lane_width: Positive = Field(3.5, description="lane width, for lane keeping [m]")
 
 
 class DoubleLaneChangeRef(_Ref):
@@ -176,6 +178,7 @@ class DoubleLaneChangeRef(_Ref):
     shape: Literal["double_lane_change"]
     start: NonNegative = Field(20.0, description="approach straight before the course [m]")
     vehicle_width: Positive = Field(1.8, description="sets the cone-lane widths [m]")
+    lane_width: Positive = Field(3.5, description="lane width outside the cone lanes [m]")
 
 
 class CircleRef(_Ref):
@@ -183,6 +186,7 @@ class CircleRef(_Ref):
 
     shape: Literal["circle"]
     radius: Positive = Field(40.0, description="[m]")
+    lane_width: Positive = Field(3.5, description="lane width, for lane keeping [m]")
 
 
 class FigureEightRef(_Ref):
@@ -190,6 +194,7 @@ class FigureEightRef(_Ref):
 
     shape: Literal["figure_eight"]
     radius: Positive = Field(30.0, description="loop radius [m]")
+    lane_width: Positive = Field(3.5, description="lane width, for lane keeping [m]")
 
 
 class WaypointsRef(_Ref):
@@ -198,12 +203,14 @@ class WaypointsRef(_Ref):
     shape: Literal["waypoints"]
     file: str = Field(description="CSV with x,y columns, relative to the spec file's folder")
     smoothing: NonNegative = Field(0.0, description="smoothing factor per point [m^2]")
+    lane_width: Positive = Field(3.5, description="lane width, for lane keeping [m]")
 
 
 class TrackRef(_Ref):
     """Our stand-in for the paper's Fig. 9 'complete trajectory' (path)."""
 
     shape: Literal["track"]
+    lane_width: Positive = Field(3.5, description="lane width, for lane keeping [m]")
 
 
 ReferenceSpec = Annotated[

@@ -30,7 +30,7 @@ import yaml
 from rmpc_cli.errors import SpecError, UserError
 from rmpc_cli.executors import Executor, Task
 from rmpc_cli.experiment import Resolved, resolve, write_outcome
-from rmpc_cli.metrics import METRIC_KEYS
+from rmpc_cli.metrics import METRIC_KEYS, TIMING_KEYS
 from rmpc_cli.results import (
     FIGURES_DIR,
     METRICS_FILE,
@@ -39,8 +39,11 @@ from rmpc_cli.results import (
     is_complete,
     run_id,
 )
+from rmpc_cli.references import build_reference
+from rmpc_cli.references.base import Reference
 from rmpc_cli.run import Run
 from rmpc_cli.spec import (
+    ExperimentSpec,
     parse_yaml,
     read_spec_file,
     set_dotted,
@@ -62,8 +65,7 @@ SUMMARY_FILE = "summary.csv"
 #: the metrics drawn against the swept parameter
 MAIN_METRICS = ("ssd_m2", "rms_error_m", "time_per_iteration_s")
 #: summary.csv columns that measure wall time (they differ between otherwise equal runs)
-TIMING_COLUMNS = ("time_per_iteration_s", "median_step_s", "p95_step_s", "max_step_s",
-                  "first_step_s", "total_time_s", "realtime_factor")
+TIMING_COLUMNS = TIMING_KEYS
 DEFAULT_SPEC = "fig2_step_alpha.yaml"
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 _INT = re.compile(r"^[+-]?\d+$")
@@ -183,7 +185,11 @@ class Plan:
     base_dir: Path
     is_sweep: bool = True
     rows: list[dict[str, Any]] = field(default_factory=list)
-    runs: dict[int, Run] = field(default_factory=dict)
+    #: runs ended with status ``error`` and the first one's message (set by execute_plans)
+    failed: int = 0
+    first_error: str = ""
+    #: the rows as they arrived (``index<TAB>csv line``), until write_summary orders them
+    spool: Path | None = None
 
 
 def default_spec_text() -> str:
@@ -220,6 +226,9 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
     """
     problems: list[str] = []
     points: list[Point] = []
+    # references are immutable: points with the same reference block share one (a path's
+    # samples are the largest part of a point)
+    references: dict[Any, Reference] = {}
     combos = itertools.product(*(p.values for p in params)) if params else [()]
     for index, combo in enumerate(combos):
         labels = {p.name: v for p, v in zip(params, combo, strict=True)}
@@ -230,12 +239,12 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
         where = f"{source} [{point_label(labels)}]" if labels else source
         try:
             spec = validate_data(point_data, where)
-            resolved = resolve(spec, base_dir)
+            resolved = resolve(spec, base_dir, _shared_reference(references, spec, base_dir))
             duration = resolved.spec.simulation.duration
             if duration_cap is not None and duration is not None and duration > duration_cap:
                 point_data = set_dotted(point_data, "simulation.duration", duration_cap)
                 spec = validate_data(point_data, where)
-                resolved = resolve(spec, base_dir)
+                resolved = resolve(spec, base_dir, resolved.reference)
         except UserError as exc:
             problems.extend(line if line.startswith(where) else f"{where}: {line}"
                             for line in exc.problems)
@@ -248,6 +257,15 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
     if len(names) > 1:
         raise SpecError(f"{source}: sweeping 'name' is not supported (got {sorted(names)})")
     return Plan(names.pop(), list(params), points, base_dir, is_sweep)
+
+
+def _shared_reference(cache: dict[Any, Reference], spec: ExperimentSpec,
+                      base_dir: Path) -> Reference:
+    """The reference of ``spec``, built once per distinct reference block."""
+    key = spec.reference
+    if key not in cache:
+        cache[key] = build_reference(spec.reference, base_dir)
+    return cache[key]
 
 
 # --------------------------------------------------------------------------- execution
@@ -324,47 +342,73 @@ def _write(point: Point, run: Run, metrics: dict[str, Any], figures: dict[str, b
 
 def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
                   resume: bool = False, plots: bool = True,
-                  on_progress: ProgressFn | None = None) -> None:
+                  on_progress: ProgressFn | None = None, keep_rows: bool = True) -> None:
     """Run every point of ``plans`` (skipping done ones with ``resume``), writing as they end.
 
-    Fills ``plan.rows`` (grid order) and ``plan.runs`` (the runs computed now).
-    ``on_progress(done, failed, total)`` is called at the start and after every run.
+    Results stream: each run folder is written when its result arrives and its summary row
+    is appended to ``plan.spool`` (:func:`write_summary` puts the rows in grid order), so
+    nothing of a finished run stays in memory. With ``keep_rows`` the rows are also kept in
+    ``plan.rows`` (grid order), for callers that print or draw them; leave it off for
+    large grids. ``on_progress(done, failed, total)`` is called at the start and after
+    every run.
     """
     rows: dict[tuple[int, int], dict[str, Any]] = {}
     tasks: list[Task] = []
-    owners: list[tuple[Plan, Point]] = []
+    owners: list[tuple[int, Point]] = []
+    spools = []
     for p_index, pl in enumerate(plans):
-        clean_stale(out_root / pl.name)
-        for point in pl.points:
-            if resume and is_done(point):
-                metrics = _read_json(point.folder / METRICS_FILE)
-                rows[p_index, point.index] = _row(point, str(metrics.get("status", "ok")), "",
-                                                  metrics)
-                continue
-            tasks.append(Task(len(tasks), point.data, str(pl.base_dir), figures=plots))
-            owners.append((pl, point))
+        folder = out_root / pl.name
+        clean_stale(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        pl.spool = folder / f".{SUMMARY_FILE}.rows.tmp{os.getpid()}"
+        pl.failed, pl.first_error = 0, ""
+        spools.append(pl.spool.open("w", encoding="utf-8", newline=""))
     total = sum(len(pl.points) for pl in plans)
-    done = len(rows)
-    failed = 0
-    if on_progress is not None:
-        on_progress(done, failed, total)
-    plan_index = {id(pl): i for i, pl in enumerate(plans)}
-    for result in executor.run(tasks):
-        pl, point = owners[result.index]
-        key = (plan_index[id(pl)], point.index)
-        if result.error or result.run is None or result.metrics is None:
-            rows[key] = _row(point, "error", result.error or "no result", None)
-            failed += 1
-        else:
-            _write(point, result.run, result.metrics, result.figures, result.files, out_root)
-            pl.runs[point.index] = result.run
-            rows[key] = _row(point, str(result.metrics.get("status", "ok")), "",
-                             result.metrics)
-        done += 1
+    done = failed = 0
+
+    def record(p_index: int, point: Point, row: dict[str, Any]) -> None:
+        pl = plans[p_index]
+        spools[p_index].write(f"{point.index}\t{_row_line(pl, row)}")
+        if row["status"] == "error":
+            if not pl.failed:
+                pl.first_error = str(row["error"])
+            pl.failed += 1
+        if keep_rows:
+            rows[p_index, point.index] = row
+
+    try:
+        for p_index, pl in enumerate(plans):
+            for point in pl.points:
+                if resume and is_done(point):
+                    metrics = _read_json(point.folder / METRICS_FILE)
+                    record(p_index, point, _row(point, str(metrics.get("status", "ok")), "",
+                                                metrics))
+                    done += 1
+                    continue
+                tasks.append(Task(len(tasks), point.data, str(pl.base_dir), figures=plots))
+                owners.append((p_index, point))
         if on_progress is not None:
             on_progress(done, failed, total)
-    for i, pl in enumerate(plans):
-        pl.rows = [rows[i, point.index] for point in pl.points]
+        for result in executor.run(tasks):
+            p_index, point = owners[result.index]
+            if result.error or result.run is None or result.metrics is None:
+                record(p_index, point, _row(point, "error", result.error or "no result", None))
+                failed += 1
+            else:
+                _write(point, result.run, result.metrics, result.figures, result.files,
+                       out_root)
+                record(p_index, point, _row(point, str(result.metrics.get("status", "ok")),
+                                            "", result.metrics))
+            del result  # the run's arrays: nothing of it outlives its files
+            done += 1
+            if on_progress is not None:
+                on_progress(done, failed, total)
+    finally:
+        for fh in spools:
+            fh.close()
+    if keep_rows:
+        for i, pl in enumerate(plans):
+            pl.rows = [rows[i, point.index] for point in pl.points]
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -384,30 +428,63 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def summary_csv(pl: Plan) -> str:
-    """``summary.csv`` text: run_id, one column per PARAM, status, error, every metric."""
-    header = ["run_id", *(p.name for p in pl.params), "status", "error", *METRIC_KEYS]
+def summary_header(pl: Plan) -> list[str]:
+    """``summary.csv`` columns: run_id, one column per PARAM, status, error, every metric."""
+    return ["run_id", *(p.name for p in pl.params), "status", "error", *METRIC_KEYS]
+
+
+def _csv_line(cells: Sequence[str]) -> str:
     buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    for row in pl.rows:
-        writer.writerow([_cell(row.get(col)) for col in header])
+    csv.writer(buf, lineterminator="\n").writerow(cells)
     return buf.getvalue()
 
 
+def _row_line(pl: Plan, row: dict[str, Any]) -> str:
+    return _csv_line([_cell(row.get(c)) for c in summary_header(pl)])
+
+
+def summary_csv(pl: Plan) -> str:
+    """``summary.csv`` text from ``pl.rows`` (grid order)."""
+    return _csv_line(summary_header(pl)) + "".join(_row_line(pl, row) for row in pl.rows)
+
+
+def _spooled_summary(pl: Plan, spool: Path) -> str:
+    """``summary.csv`` text from the spool, its rows put in grid order by their index."""
+    lines: dict[int, str] = {}
+    with spool.open(encoding="utf-8", newline="") as fh:
+        for line in fh:
+            index, _, text = line.partition("\t")
+            lines[int(index)] = text
+    missing = [p.index for p in pl.points if p.index not in lines]
+    if missing:
+        raise ValueError(f"{spool}: no row for grid points {missing[:5]}")
+    return _csv_line(summary_header(pl)) + "".join(lines[p.index] for p in pl.points)
+
+
 def write_summary(pl: Plan, out_root: Path) -> Path:
-    """Write ``out_root/<name>/summary.csv`` atomically and return its path."""
+    """Write ``out_root/<name>/summary.csv`` atomically (grid order) and return its path.
+
+    From the rows :func:`execute_plans` spooled (then the spool is removed), else from
+    ``pl.rows``. A Monte Carlo sweep (``seed`` among the PARAMs) also gets
+    ``aggregate.csv`` (:mod:`rmpc_cli.aggregate`).
+    """
+    from rmpc_cli.aggregate import write_aggregate
+
     path = out_root / pl.name / SUMMARY_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, summary_csv(pl))
+    if pl.spool is not None and pl.spool.is_file():
+        atomic_write_text(path, _spooled_summary(pl, pl.spool))
+        pl.spool.unlink()
+        pl.spool = None
+    else:
+        atomic_write_text(path, summary_csv(pl))
+    write_aggregate(path, [p.name for p in pl.params if p.key == ALIASES["seed"]])
     return path
 
 
 # --------------------------------------------------------------------------- figures
 
 def _load_run(pl: Plan, point: Point) -> Run | None:
-    if point.index in pl.runs:
-        return pl.runs[point.index]
     if is_complete(point.folder):
         from rmpc_cli.results import read_run
 

@@ -288,7 +288,7 @@ def test_rerunning_spec_yaml_reproduces_the_run(case: RunFiles, tmp_path: Path) 
 
 def test_spec_yaml_is_fully_resolved(case: RunFiles) -> None:
     s = case.spec
-    assert set(s["vehicle"]) == {"speed", "lf", "lr", "max_steer", "max_steer_rate"}
+    assert set(s["vehicle"]) == {"speed", "lf", "lr", "max_steer", "max_steer_rate", "width"}
     assert set(s["plant"]) == {"integrator", "substeps", "lr_scale", "speed_scale", "initial"}
     assert set(s["plant"]["initial"]) == {"x", "y", "psi", "delta"}
     assert set(s["controller"]) == {"model", "ts", "horizon", "control_horizon", "weights",

@@ -93,6 +93,10 @@ class Reference(Protocol):
         """Centre line (and cones) for figures, up to ``t_end`` s at ``speed`` m/s."""
         ...
 
+    def lane_half_width(self, s: FloatArray) -> FloatArray | None:
+        """Half the lane width (m) at arc lengths ``s`` (m) of a path, None for a signal."""
+        ...
+
 
 def unwrap_near(angles: FloatArray, anchor: float) -> FloatArray:
     """Shift ``angles`` (rad) by multiples of 2 pi so each lies within pi of ``anchor``."""

@@ -759,6 +759,11 @@ class PathReference:
     path: Path
     cones: list[FloatArray] = field(default_factory=list)
     kind: Literal["signal", "path"] = "path"
+    #: lane width (m) wherever no gated lane is given
+    lane_width: float = 3.5
+    #: gated lanes ``(s_start, s_end, width)`` (m): e.g. the cone lanes of the double lane
+    #: change, which override ``lane_width`` for ``s_start <= s < s_end``
+    lanes: tuple[tuple[float, float, float], ...] = ()
 
     def tracker(self, speed: float) -> PathTracker:
         """A fresh :class:`PathTracker` at ``speed`` m/s."""
@@ -777,3 +782,25 @@ class PathReference:
         s_end = max(self.path.length, t_end * speed)
         line, _ = self.path.sample(np.linspace(0.0, s_end, min(4001, math.ceil(s_end / 0.25) + 2)))
         return Drawing(line=line, cones=[c.copy() for c in self.cones])
+
+    def lane_half_width(self, s: FloatArray) -> FloatArray | None:
+        """Half the lane width (m) at arc lengths ``s`` (m): a gated lane's where one covers
+        s, else ``lane_width / 2`` (past the path's end too)."""
+        s = np.asarray(s, dtype=float)
+        half = np.full(s.shape, 0.5 * self.lane_width)
+        for start, end, width in self.lanes:
+            half[(s >= start) & (s < end)] = 0.5 * width
+        return half
+
+
+def dlc_lanes(path: Path, sections: Sequence[DlcSection]) -> tuple[tuple[float, float, float],
+                                                                   ...]:
+    """The gated sections of a double lane change as arc-length lanes ``(s0, s1, width)``.
+
+    The section bounds are x positions (m); on the centre path x grows with s, so each bound
+    maps to the arc length where the path reaches that x.
+    """
+    xs = path.points[:, 0]
+    grid = np.arange(len(xs)) * path.ds
+    return tuple((float(np.interp(sec.x_start, xs, grid)), float(np.interp(sec.x_end, xs, grid)),
+                  float(sec.width)) for sec in sections if sec.width is not None)

@@ -94,3 +94,7 @@ class SignalReference:
     def drawing(self, t_end: float, speed: float) -> Drawing:
         t = np.linspace(0.0, t_end, 801)
         return Drawing(line=np.column_stack([speed * t, self.signal(t)]))
+
+    def lane_half_width(self, s: FloatArray) -> FloatArray | None:
+        """None: a signal has no lane (the lane metrics are null)."""
+        return None
