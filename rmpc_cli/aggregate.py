@@ -30,6 +30,8 @@ STATS = ("n", "mean", "std", "min", "max", "ci95")
 #: metrics aggregated by statistics (flags become fractions)
 NUMERIC = tuple(m.name for m in METRICS if not m.flag)
 LANE_KEPT = "lane_kept"
+#: summary.csv columns that hold the seed of a Monte Carlo sweep (as typed: alias or key)
+SEED_PARAMS = ("seed", "disturbance.seed")
 CONFIDENCE = 0.95
 
 

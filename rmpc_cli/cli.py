@@ -417,3 +417,85 @@ def _esc(text: str) -> str:
     from rich.markup import escape as escape_markup
 
     return escape_markup(text)
+
+
+# --------------------------------------------------------------------------- robustness studies
+
+
+@app.command()
+def study(
+    paths: Annotated[list[Path], typer.Argument(
+        help="Study files or folders of them (e.g. experiments/robustness/).")],
+    seeds: Annotated[int | None, typer.Option(
+        "--seeds", min=1, help="Seeds per grid point (default: each file's study.seeds).")
+    ] = None,
+    workers: WorkersOpt = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Dask scheduler address (tcp://host:8786); needs rmpc[dask].")
+    ] = None,
+    resume: Annotated[bool, typer.Option(
+        "--resume", help="Skip runs whose folder is complete with the same resolved spec.")
+    ] = False,
+    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    make_report: Annotated[bool, typer.Option(
+        "--report/--no-report", help="Write <out>/robustness/ when the runs are done.")] = True,
+    debug: DebugOpt = False,
+) -> None:
+    """Run robustness studies (controllers x factors x seeds), then their report."""
+    from rmpc_cli import robustness as rb
+    from rmpc_cli import sweep as sw
+    from rmpc_cli.executors import Executor, default_workers
+    from rmpc_cli.study import plan_studies
+
+    try:
+        with guarded(debug):
+            plans = plan_studies(paths, out_dir, seeds)
+            total = sum(len(pl.points) for pl in plans)
+            executor = Executor(workers or default_workers(), scheduler)
+            # The executor first: it forks its workers before the progress bar's thread runs.
+            with executor, SweepProgress(f"study ({len(plans)} sweeps)") as progress:
+                sw.execute_plans(plans, out_dir, executor, resume=resume, plots=False,
+                                 on_progress=progress, keep_rows=False)
+            for pl in plans:
+                out.print(escape(f"summary: {sw.write_summary(pl, out_dir)}"), soft_wrap=True,
+                          highlight=False)
+            failed = sum(pl.failed for pl in plans)
+            out.print(f"{total} runs, {failed} raised")
+            if make_report:
+                _, path = rb.report([out_dir / pl.name for pl in plans],
+                                    out_dir / "robustness")
+                out.print(escape(f"report: {path}"), soft_wrap=True, highlight=False)
+            if failed:
+                first = next(pl.first_error for pl in plans if pl.failed)
+                err.print(f"[bold red]error:[/] {failed} of {total} runs raised (status error "
+                          f"in summary.csv); first: {_esc(first)}", highlight=False,
+                          soft_wrap=True)
+                raise typer.Exit(1)
+    except KeyboardInterrupt:
+        raise _interrupted() from None
+
+
+@report_app.command("robustness")
+def report_robustness(
+    results: Annotated[list[Path] | None, typer.Argument(
+        help="Seed-sweep folders or folders above them (default: results/).")] = None,
+    out_dir: Annotated[Path | None, typer.Option(
+        "--out", help="Report folder (default: <first RESULTS>/robustness).")] = None,
+    readme: Annotated[Path | None, typer.Option(
+        "--readme", help="Also replace the findings section of this README (between its "
+                         "robustness-findings markers).")] = None,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the figures.")] = False,
+    debug: DebugOpt = False,
+) -> None:
+    """Robustness report of seed sweeps: robustness.md, robustness.csv, figures."""
+    from rmpc_cli import robustness as rb
+
+    with guarded(debug):
+        roots = results or [Path("results")]
+        target = out_dir if out_dir is not None else roots[0] / "robustness"
+        try:
+            studies, path = rb.report(roots, target, figures=not no_plots, readme=readme)
+        except OSError as exc:
+            raise UserError(f"{target}: cannot write the report: {exc}") from None
+        out.print(escape(f"{len(studies)} studies; report: {path}"), soft_wrap=True,
+                  highlight=False)

@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from rmpc_cli.plant import FloatArray
 from rmpc_cli.run import Run
 
 MetricKind = Literal["tracking", "count", "steering", "timing", "lane"]
@@ -78,8 +79,8 @@ METRIC_KEYS: tuple[str, ...] = tuple(m.name for m in METRICS)
 TIMING_KEYS: tuple[str, ...] = tuple(m.name for m in METRICS if m.timing)
 BY_NAME: dict[str, Metric] = {m.name: m for m in METRICS}
 
-#: the lane half-width (m) at arc lengths s (m) of a path reference
-LaneHalfWidth = Callable[[np.ndarray], np.ndarray]
+#: the lane half-width (m) at arc lengths s (m) of a path reference (None: no lane)
+LaneHalfWidth = Callable[[FloatArray], FloatArray | None]
 
 
 def lane_metrics(run: Run, half_width: LaneHalfWidth | None) -> dict[str, Any]:
@@ -94,8 +95,10 @@ def lane_metrics(run: Run, half_width: LaneHalfWidth | None) -> dict[str, Any]:
     err = np.abs(run.column("error"))
     if not len(err):
         return {"max_lane_excursion_m": 0.0, "lane_kept": True}
-    margin = np.asarray(half_width(run.column("progress")), dtype=float)
-    margin = margin - 0.5 * float(run.spec["vehicle"]["width"])
+    half = half_width(run.column("progress"))
+    if half is None:
+        return {"max_lane_excursion_m": None, "lane_kept": None}
+    margin = np.asarray(half, dtype=float) - 0.5 * float(run.spec["vehicle"]["width"])
     return {"max_lane_excursion_m": float(np.max(err)), "lane_kept": bool(np.all(err <= margin))}
 
 
@@ -105,8 +108,9 @@ def compute_metrics(run: Run, half_width: LaneHalfWidth | None = None) -> dict[s
     Tracking metrics use the logged ``error`` (true plant position). The steering rate
     counts the first step from ``plant.initial.delta``. Step timings are over steps 1..
     (step 0 pays the setup and is ``first_step_s``), ``overrun_fraction`` too: the share of
-    steps 1.. slower than Ts (0 means real-time capable at this Ts). ``half_width``: the reference's lane half-width by arc
-    length, for the lane metrics of a path (None for a signal).
+    steps 1.. slower than Ts (0 means real-time capable at this Ts). ``half_width``: the
+    reference's lane half-width by arc length, for the lane metrics of a path (None for a
+    signal).
     """
     err = run.column("error")
     delta = run.column("delta")

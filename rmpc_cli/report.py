@@ -20,13 +20,14 @@ import io
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from rmpc_cli.aggregate import SEED_PARAMS, describe
 from rmpc_cli.errors import UserError
 from rmpc_cli.results import METRICS_FILE, SPEC_FILE, find_runs
 
@@ -70,6 +71,8 @@ class Entry:
     runs: int
     values: dict[str, float | None]
     paper: dict[str, float] | None = None
+    #: 95% Student-t half-width of each mean (None for a single run)
+    half_widths: dict[str, float | None] = field(default_factory=dict)
 
     def ratio(self, metric: str) -> float | None:
         """Ours / the paper's, or None."""
@@ -148,14 +151,22 @@ def _sweep_labels(experiment_dir: Path) -> list[tuple[str, str]] | None:
         return None
     first, stop = header.index("run_id") + 1, header.index("status")
     params = header[first:stop]
-    return [(row[0], ", ".join(f"{p}={v}" for p, v in zip(params, row[first:stop],
-                                                           strict=True)))
+    # a seed sweep's runs group by their other values: one entry per Monte Carlo cell
+    keep = [i for i, p in enumerate(params) if p not in SEED_PARAMS]
+    return [(row[0], ", ".join(f"{params[i]}={row[first + i]}" for i in keep) or "all seeds")
             for row in rows if row]
 
 
 def _mean(values: list[Any]) -> float | None:
     nums = [float(v) for v in values if isinstance(v, int | float) and math.isfinite(v)]
     return sum(nums) / len(nums) if nums else None
+
+
+def _half_width(values: list[Any]) -> float | None:
+    """The 95% Student-t half-width of the mean of the finite ``values`` (None below 2)."""
+    nums = [float(v) for v in values if isinstance(v, int | float) and math.isfinite(v)]
+    half = describe(nums)["ci95"] if len(nums) > 1 else None
+    return float(half) if half is not None else None
 
 
 def _model_rank(model: str) -> int:
@@ -190,9 +201,10 @@ def build_entries(records: Sequence[Record], paper: bool | None = None) -> list[
             models = sorted({m.model for m in members})
             model = models[0] if len(models) == 1 else "+".join(models)
             values = {m: _mean([r.metrics.get(m) for r in members]) for m in TABLE_METRICS}
+            half = {m: _half_width([r.metrics.get(m) for r in members]) for m in TABLE_METRICS}
             ref = (PAPER_TABLE2.get(model) if paper and name.startswith(TABLE2_PREFIX)
                    and labels is None else None)
-            entry = Entry(name, label, model, len(members), values, ref)
+            entry = Entry(name, label, model, len(members), values, ref, half)
             table2 = name.startswith(TABLE2_PREFIX)
             key = (0 if table2 else 1, _model_rank(model) if table2 else 0, name,
                    order[label])
@@ -231,12 +243,17 @@ def _titles(with_paper: bool, short: bool = False) -> list[str]:
     return titles
 
 
-def _cells(entry: Entry, with_paper: bool, number: Any) -> list[str]:
+def _cells(entry: Entry, with_paper: bool, number: Any, pm: str | None = "±") -> list[str]:
+    """A row's cells; with ``pm``, a mean over several runs shows ``mean ± half-width``."""
     nums = entry.metrics()
     cells = [entry.experiment, entry.group, entry.model, str(entry.runs)]
     for col in _columns(with_paper)[4:]:
         value = nums.get(col)
-        cells.append("" if value is None else number(value))
+        text = "" if value is None else number(value)
+        half = entry.half_widths.get(col)
+        if pm is not None and value is not None and half is not None:
+            text += f" {pm} {number(half)}"
+        cells.append(text)
     return cells
 
 
@@ -248,9 +265,11 @@ def to_csv(entries: Sequence[Entry], with_paper: bool) -> str:
     """CSV text: machine column names, numbers at full precision."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(_columns(with_paper))
+    writer.writerow([*_columns(with_paper), *(f"{m}_ci95" for m in TABLE_METRICS)])
     for entry in entries:
-        writer.writerow(_cells(entry, with_paper, repr))
+        halves = [entry.half_widths.get(m) for m in TABLE_METRICS]
+        writer.writerow([*_cells(entry, with_paper, repr, pm=None),
+                         *("" if h is None else repr(h) for h in halves)])
     return buf.getvalue()
 
 
@@ -267,7 +286,7 @@ def to_markdown(entries: Sequence[Entry], with_paper: bool) -> str:
 
 def _tex(text: str) -> str:
     for a, b in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("&", r"\&"), ("%", r"\%"),
-                 ("#", r"\#"), ("^2", r"$^2$")):
+                 ("#", r"\#"), ("^2", r"$^2$"), ("+-", r"$\pm$")):
         text = text.replace(a, b)
     return text
 
@@ -279,7 +298,8 @@ def to_latex(entries: Sequence[Entry], with_paper: bool) -> str:
     lines = [f"\\begin{{tabular}}{{{spec}}}", r"\toprule",
              " & ".join(_tex(t) for t in titles) + r" \\", r"\midrule"]
     for entry in entries:
-        lines.append(" & ".join(_tex(c) for c in _cells(entry, with_paper, _short)) + r" \\")
+        lines.append(" & ".join(_tex(c) for c in _cells(entry, with_paper, _short, "+-"))
+                     + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
 

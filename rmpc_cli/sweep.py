@@ -31,6 +31,8 @@ from rmpc_cli.errors import SpecError, UserError
 from rmpc_cli.executors import Executor, Task
 from rmpc_cli.experiment import Resolved, resolve, write_outcome
 from rmpc_cli.metrics import METRIC_KEYS, TIMING_KEYS
+from rmpc_cli.references import build_reference
+from rmpc_cli.references.base import Reference
 from rmpc_cli.results import (
     FIGURES_DIR,
     METRICS_FILE,
@@ -39,8 +41,6 @@ from rmpc_cli.results import (
     is_complete,
     run_id,
 )
-from rmpc_cli.references import build_reference
-from rmpc_cli.references.base import Reference
 from rmpc_cli.run import Run
 from rmpc_cli.spec import (
     ExperimentSpec,
@@ -128,6 +128,21 @@ def parse_values(text: str) -> list[Any]:
     if any(not item.strip() for item in items):
         raise UserError(f"--values {text!r}: empty item in the list")
     return [_scalar(item) for item in items]
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named group of settings swept as one value (e.g. a controller and its alpha).
+
+    Swept under a dotted key ``K``, it sets ``K.<sub key>`` for each of ``settings``; it
+    shows as ``label`` in labels, run ids and ``summary.csv``.
+    """
+
+    label: str
+    settings: tuple[tuple[str, Any], ...]
+
+    def __str__(self) -> str:
+        return self.label
 
 
 @dataclass(frozen=True)
@@ -235,7 +250,11 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
         swept = {p.key: v for p, v in zip(params, combo, strict=True)}
         point_data = data
         for key, value in swept.items():
-            point_data = set_dotted(point_data, key, value)
+            if isinstance(value, Preset):
+                for sub, setting in value.settings:
+                    point_data = set_dotted(point_data, f"{key}.{sub}", setting)
+            else:
+                point_data = set_dotted(point_data, key, value)
         where = f"{source} [{point_label(labels)}]" if labels else source
         try:
             spec = validate_data(point_data, where)
@@ -356,7 +375,7 @@ def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
     tasks: list[Task] = []
     owners: list[tuple[int, Point]] = []
     spools = []
-    for p_index, pl in enumerate(plans):
+    for pl in plans:
         folder = out_root / pl.name
         clean_stale(folder)
         folder.mkdir(parents=True, exist_ok=True)

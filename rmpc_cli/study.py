@@ -1,0 +1,126 @@
+"""Robustness studies (``rmpc study``): study files -> Monte Carlo sweeps.
+
+A study file (``experiments/robustness/*.yaml``) crosses controllers with factors and seeds
+on one or more references. Its layout (documented in docs/robustness.md)::
+
+    study:
+      name: robust_noise            # results/<name>_<reference label>/
+      seeds: 20                     # seeds 0..seeds-1 at every grid point
+      controllers:                  # label -> controller settings (one line each)
+        baseline: {model: baseline}
+        weight_tuning: {model: weight_tuning, alpha: 2.8}
+      references:                   # label -> reference block
+        dlc: {shape: double_lane_change}
+      factors:                      # sweep PARAM (alias or dotted key) -> values
+        noise: [0.0, 0.02, 0.05, 0.1]
+    spec:                           # the experiment spec every run starts from (no name)
+      controller: {ts: 0.05, horizon: 20, control_horizon: 5}
+
+Each reference gives one sweep (a :class:`~rmpc_cli.sweep.Plan`) over
+``controller x factors x seed`` (controller slowest, seed fastest). Every point is validated
+before anything runs; runs are written as they arrive; each sweep gets ``summary.csv`` and
+``aggregate.csv``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from rmpc_cli.errors import SpecError, UserError
+from rmpc_cli.spec import parse_yaml
+from rmpc_cli.sweep import ALIASES, Plan, Preset, SweepParam, dotted_key, plan
+
+#: the PARAM under which the controller presets are swept (a column of summary.csv)
+CONTROLLER_PARAM = "controller"
+SEED_PARAM = "seed"
+
+
+class StudyBlock(BaseModel):
+    """The ``study:`` block of a study file."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
+    seeds: int = Field(20, ge=1, le=100000)
+    controllers: dict[str, dict[str, Any]] = Field(min_length=1)
+    references: dict[str, dict[str, Any]] = Field(min_length=1)
+    factors: dict[str, list[Any]] = Field(default_factory=dict)
+
+
+def study_files(paths: Sequence[Path]) -> list[Path]:
+    """The study files named by ``paths`` (a folder stands for its ``*.yaml``, sorted)."""
+    files: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            found = sorted(path.glob("*.yaml"))
+            if not found:
+                raise UserError(f"{path}: no *.yaml study files in this folder")
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            raise UserError(f"{path}: no such file or folder")
+    return files
+
+
+def _block(path: Path) -> tuple[StudyBlock, dict[str, Any]]:
+    data = parse_yaml(path.read_text(encoding="utf-8"), str(path))
+    extra = sorted(set(data) - {"study", "spec"})
+    if extra:
+        raise SpecError(f"{path}: {extra[0]}: unknown key (a study file has 'study' and "
+                        "'spec')")
+    try:
+        block = StudyBlock.model_validate(data.get("study"))
+    except ValidationError as exc:
+        raise SpecError([f"{path}: study.{'.'.join(map(str, e['loc']))}: {e['msg']}"
+                         for e in exc.errors()]) from None
+    spec = data.get("spec") or {}
+    if not isinstance(spec, dict):
+        raise SpecError(f"{path}: spec: must be a mapping (an experiment spec without name)")
+    for key in block.factors:
+        if dotted_key(key) in (ALIASES["seed"], ALIASES["model"], "controller"):
+            raise SpecError(f"{path}: study.factors.{key}: seeds and controllers have their "
+                            "own keys (study.seeds, study.controllers)")
+    return block, spec
+
+
+def plan_study(path: Path, out_root: Path, seeds: int | None = None) -> list[Plan]:
+    """One plan per reference of the study file at ``path`` (every point validated).
+
+    ``seeds`` overrides ``study.seeds`` (e.g. a quick look with 3 seeds).
+    """
+    block, spec = _block(path)
+    n_seeds = seeds if seeds is not None else block.seeds
+    controllers = [Preset(label, tuple(settings.items()))
+                   for label, settings in block.controllers.items()]
+    params = [SweepParam(CONTROLLER_PARAM, CONTROLLER_PARAM, controllers),
+              *(SweepParam(k, dotted_key(k), list(v)) for k, v in block.factors.items()),
+              SweepParam(SEED_PARAM, ALIASES["seed"], list(range(n_seeds)))]
+    plans = []
+    for label, reference in block.references.items():
+        data = {**spec, "name": f"{block.name}_{label}", "reference": reference}
+        plans.append(plan(data, path.parent, params, out_root, f"{path} [{label}]"))
+    return plans
+
+
+def plan_studies(paths: Sequence[Path], out_root: Path, seeds: int | None = None) -> list[Plan]:
+    """Every plan of every study file (all validated before anything runs)."""
+    plans: list[Plan] = []
+    problems: list[str] = []
+    for path in study_files(paths):
+        try:
+            plans.extend(plan_study(path, out_root, seeds))
+        except UserError as exc:
+            problems.extend(exc.problems)
+    if problems:
+        raise SpecError(problems)
+    names = [pl.name for pl in plans]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise SpecError(f"study names collide: {', '.join(twice)} (give each study its own "
+                        "study.name)")
+    return plans
