@@ -149,5 +149,6 @@ def markdown_table() -> str:
     """The README's metrics table (a test keeps the README's copy equal to this)."""
     lines = ["| metric | unit | kind | meaning |", "|---|---|---|---|"]
     for m in METRICS:
-        lines.append(f"| `{m.name}` | {m.unit or '-'} | {m.kind} | {m.description} |")
+        meaning = m.description.replace("|", "\\|")
+        lines.append(f"| `{m.name}` | {m.unit or '-'} | {m.kind} | {meaning} |")
     return "\n".join(lines) + "\n"

@@ -237,10 +237,17 @@ def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
 def reproduce(cwd: Path, out_root: Path, executor: Executor, *, quick: bool = False,
               on_progress: ProgressFn | None = None) -> tuple[list[Plan], Path]:
     """Run every paper experiment (sweeps as sweeps) and write the report."""
+    from rmpc_cli.robustness import add_to_reproduction
+    from rmpc_cli.study import small_study_plans
+
     plans = plan_all(paper_specs(cwd), out_root, quick)
+    small = small_study_plans(cwd, out_root, quick, QUICK_DURATION_S)
     execute_plans(plans, out_root, executor, plots=True, on_progress=on_progress)
+    execute_plans(small, out_root, executor, plots=False, on_progress=on_progress)
     for pl in plans:
         if pl.is_sweep:
             write_summary(pl, out_root)
             sweep_figures(pl, out_root)
-    return plans, write_report(plans, out_root, quick)
+    report = write_report(plans, out_root, quick)
+    add_to_reproduction(report, [write_summary(pl, out_root).parent for pl in small])
+    return [*plans, *small], report

@@ -211,6 +211,11 @@ def _verdict_text(v: Verdict) -> str:
         text += ("; not separable from " + ", ".join(
             f"{c.controller} ({_with_interval(c)})" for c in v.ties)
             + " (intervals overlap: no ranking claimed)")
+    elif len(v.ranked) > 1:
+        nxt = v.ranked[1]
+        text += f"; ahead of {nxt.controller} ({_with_interval(nxt)}) and the rest"
+        if len(v.ranked) == 2:
+            text = text.removesuffix(" and the rest")
     if v.unranked:
         text += "; not ranked: " + ", ".join(
             f"{c.controller} ({c.n - c.n_ok} of {c.n} runs not ok)" for c in v.unranked)
@@ -365,3 +370,20 @@ def report(roots: Sequence[Path], out_dir: Path, *, figures: bool = True,
     if readme is not None:
         update_readme(readme, findings_markdown(studies))
     return studies, path
+
+
+def add_to_reproduction(report_dir: Path, plans_dirs: Sequence[Path]) -> Path:
+    """``rmpc reproduce``: the small study's report in ``report_dir/robustness/`` and a
+    section of ``REPORT.md`` with its findings (appended)."""
+    target = report_dir / "robustness"
+    studies, path = report(plans_dirs, target)
+    md = report_dir / "REPORT.md"
+    text = md.read_text(encoding="utf-8") if md.is_file() else ""
+    section = ["", "## Robustness (a small Monte Carlo study)", "",
+               f"Generated from the runs of the small study ({len(studies)} sweeps); the full "
+               "study is `rmpc study experiments/robustness/`. Report: "
+               f"[{path.relative_to(report_dir).as_posix()}]"
+               f"({path.relative_to(report_dir).as_posix()}).", "",
+               findings_markdown(studies)]
+    atomic_write_text(md, text.rstrip("\n") + "\n" + "\n".join(section))
+    return path

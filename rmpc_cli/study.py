@@ -88,10 +88,12 @@ def _block(path: Path) -> tuple[StudyBlock, dict[str, Any]]:
     return block, spec
 
 
-def plan_study(path: Path, out_root: Path, seeds: int | None = None) -> list[Plan]:
+def plan_study(path: Path, out_root: Path, seeds: int | None = None,
+               duration_cap: float | None = None) -> list[Plan]:
     """One plan per reference of the study file at ``path`` (every point validated).
 
-    ``seeds`` overrides ``study.seeds`` (e.g. a quick look with 3 seeds).
+    ``seeds`` overrides ``study.seeds`` (e.g. a quick look with 3 seeds); ``duration_cap``
+    (s) shortens longer runs (``rmpc reproduce --quick``).
     """
     block, spec = _block(path)
     n_seeds = seeds if seeds is not None else block.seeds
@@ -103,7 +105,8 @@ def plan_study(path: Path, out_root: Path, seeds: int | None = None) -> list[Pla
     plans = []
     for label, reference in block.references.items():
         data = {**spec, "name": f"{block.name}_{label}", "reference": reference}
-        plans.append(plan(data, path.parent, params, out_root, f"{path} [{label}]"))
+        plans.append(plan(data, path.parent, params, out_root, f"{path} [{label}]",
+                          duration_cap=duration_cap))
     return plans
 
 
@@ -124,3 +127,26 @@ def plan_studies(paths: Sequence[Path], out_root: Path, seeds: int | None = None
         raise SpecError(f"study names collide: {', '.join(twice)} (give each study its own "
                         "study.name)")
     return plans
+
+
+#: the small study ``rmpc reproduce`` runs (its seeds cut to SMALL_SEEDS)
+SMALL_STUDY = Path("experiments") / "robustness" / "noise.yaml"
+SMALL_SEEDS = 3
+QUICK_SEEDS = 2
+
+
+def small_study_plans(cwd: Path, out_root: Path, quick: bool = False,
+                      quick_duration: float = 5.0) -> list[Plan]:
+    """The small robustness study of ``rmpc reproduce``: the noise study with a few seeds,
+    from ``experiments/robustness/noise.yaml`` under ``cwd`` or else the packaged copy
+    (``quick``: fewer seeds, durations capped at ``quick_duration`` s)."""
+    seeds = QUICK_SEEDS if quick else SMALL_SEEDS
+    cap = quick_duration if quick else None
+    path = cwd / SMALL_STUDY
+    if path.is_file():
+        return plan_study(path, out_root, seeds, cap)
+    from importlib import resources
+
+    packaged = resources.files("rmpc_cli").joinpath("data", "robustness", "noise.yaml")
+    with resources.as_file(packaged) as copy:
+        return plan_study(copy, out_root, seeds, cap)

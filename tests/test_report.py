@@ -128,7 +128,7 @@ def test_reproduce_runs_every_paper_spec_and_writes_the_report(
     assert result.exit_code == 0, result.output
     report = tmp_path / "results" / "report"
     assert {p.name for p in report.iterdir()} == {"table2.csv", "table2.md", "table2.tex",
-                                                   "REPORT.md", "figures"}
+                                                   "REPORT.md", "figures", "robustness"}
     with (tmp_path / "results" / "mini_sweep" / "summary.csv").open(encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["alpha"] for r in rows] == ["0.5", "2.8"]
@@ -148,6 +148,13 @@ def test_reproduce_runs_every_paper_spec_and_writes_the_report(
         ("mini_sweep", "alpha=2.8")]
     steps = {r["run_id"]: r["steps"] for r in rows}
     assert set(steps.values()) == {"25"}  # 5 s at Ts 0.2: durations capped
+    # the small robustness study (the packaged noise study: no experiments/robustness here)
+    assert "## Robustness (a small Monte Carlo study)" in text
+    assert (report / "robustness" / "robustness.md").is_file()
+    with (tmp_path / "results" / "robust_noise_dlc" / "aggregate.csv").open() as fh:
+        cells = list(csv.DictReader(fh))
+    assert len(cells) == 4 * 4
+    assert {c["n"] for c in cells} == {"2"}
 
 
 @pytest.mark.slow
