@@ -17,7 +17,7 @@ rows, then ``summary.csv`` and ``aggregate.csv``):
    (validated before anything runs, a few kB each); streaming must add nothing per run.
 
 Run ``python benchmarks/robustness_scale.py [--runs N] [--repeat N] [--sizes 1000,10000]
-[--tmp DIR]``. Linux only (``/proc``).
+[--tmp DIR] [--idle-wait S] [--skip-throughput]``. Linux only (``/proc``).
 """
 
 from __future__ import annotations
@@ -104,18 +104,33 @@ def run_sweep(data: dict[str, Any], seeds: int, workers: int, out: Path,
         sw.execute_plans([grid], out, executor, plots=False, on_progress=progress,
                          keep_rows=False)
     sw.write_summary(grid, out)
+    got["rss_end"] = rss_mb()
     got["wall_s"] = time.perf_counter() - start
     got["failed"] = grid.failed
     got["peak"] = rss_mb("VmHWM")
     return got
 
 
-def throughput(runs: int, repeat: int, tmp: Path) -> int:
+def wait_idle(max_wait: float, cores: float = 0.3) -> bool:
+    """Wait (up to ``max_wait`` s) until other processes use under ``cores`` for 2 s."""
+    deadline = time.monotonic() + max_wait
+    while True:
+        busy0, own0 = machine_busy_s(), own_cpu_s()
+        time.sleep(2.0)
+        if (machine_busy_s() - busy0 - (own_cpu_s() - own0)) / 2.0 <= cores:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+
+
+def throughput(runs: int, repeat: int, tmp: Path, idle_wait: float = 0.0) -> int:
     print(f"throughput: {runs} runs of the double lane change (position, Ts 0.05 s, p 20, "
           f"noise 0.05 m), in process, {repeat} repeat(s), 1 and 2 workers interleaved")
     walls: dict[int, list[float]] = {1: [], 2: []}
     others: dict[int, list[float]] = {1: [], 2: []}
     for _ in range(repeat):
+        if idle_wait > 0 and not wait_idle(idle_wait):
+            print(f"(the machine stayed busy for {idle_wait:g} s: measuring anyway)")
         for workers in (1, 2):
             out = Path(tempfile.mkdtemp(dir=tmp))
             busy0, own0 = machine_busy_s(), own_cpu_s()
@@ -155,7 +170,7 @@ def memory(sizes: list[int], tmp: Path) -> None:
     print("memory: the parent of a streaming seed sweep of short runs (2-step step response)"
           ", 2 workers, a fresh interpreter per size")
     head = (f"{'runs':>7} {'wall s':>7} {'after plan':>10} {'at 10%':>8} {'at 50%':>8} "
-            f"{'at 100%':>8} {'peak':>7} {'streaming growth / 1000 runs':>29}")
+            f"{'at 100%':>8} {'summary':>8} {'peak':>7} {'streaming growth / 1000 runs':>29}")
     print(head + "   (MB)")
     for n in sizes:
         out = Path(tempfile.mkdtemp(dir=tmp))
@@ -169,9 +184,11 @@ def memory(sizes: list[int], tmp: Path) -> None:
         got = json.loads(proc.stdout.strip().splitlines()[-1])
         growth = (got["rss_100"] - got["rss_10"]) / (0.9 * n / 1000)
         print(f"{n:>7} {got['wall_s']:>7.1f} {got['rss_plan']:>10.1f} {got['rss_10']:>8.1f} "
-              f"{got['rss_50']:>8.1f} {got['rss_100']:>8.1f} {got['peak']:>7.1f} "
+              f"{got['rss_50']:>8.1f} {got['rss_100']:>8.1f} {got['rss_end']:>8.1f} "
+              f"{got['peak']:>7.1f} "
               f"{growth:>29.2f}")
-    print("(after plan: every grid point validated and resolved; the growth column is the "
+    print("(after plan: every grid point validated and resolved; summary: after writing "
+          "summary.csv and aggregate.csv (which imports scipy.special); the growth column is the "
           "parent's RSS from 10% to 100% of the runs)")
 
 
@@ -183,11 +200,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tmp", type=Path,
                         default=Path("/dev/shm") if Path("/dev/shm").is_dir() else None)
     parser.add_argument("--skip-throughput", action="store_true")
+    parser.add_argument("--idle-wait", type=float, default=0.0,
+                        help="seconds to wait for an idle machine before each 1-vs-2 pair")
     args = parser.parse_args(argv)
     tmp = args.tmp or Path(tempfile.gettempdir())
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.2f}, output under {tmp}\n")
-    code = 0 if args.skip_throughput else throughput(args.runs, args.repeat, tmp)
+    code = 0 if args.skip_throughput else throughput(args.runs, args.repeat, tmp,
+                                                      args.idle_wait)
     memory([int(v) for v in args.sizes.split(",")], tmp)
     return code
 

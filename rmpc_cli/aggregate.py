@@ -58,10 +58,14 @@ def _number(text: str | None) -> float | None:
 
 
 def t_quantile(dof: int) -> float:
-    """``t_{0.975}`` with ``dof`` degrees of freedom (Student t, two-sided 95%)."""
-    from scipy import stats
+    """``t_{0.975}`` with ``dof`` degrees of freedom (Student t, two-sided 95%).
 
-    return float(stats.t.ppf(0.5 + CONFIDENCE / 2, dof))
+    ``scipy.special.stdtrit`` is the inverse CDF that ``scipy.stats.t.ppf`` evaluates (the
+    same numbers), without importing ``scipy.stats`` (tens of MB).
+    """
+    from scipy import special
+
+    return float(special.stdtrit(dof, 0.5 + CONFIDENCE / 2))
 
 
 def describe(values: Sequence[float]) -> dict[str, float | int | None]:
