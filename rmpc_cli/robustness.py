@@ -239,10 +239,46 @@ def _lane_text(study: Study) -> str | None:
     return "lane kept: " + "; ".join(parts) if parts else None
 
 
+def headline(studies: Sequence[Study]) -> list[str]:
+    """One line per controller over every study and condition: where it is best, not
+    separable from the best, behind it or unranked, and its range of lane-keeping rates."""
+    controllers = list(dict.fromkeys(k for st in studies for k in st.controllers))
+    counts = {k: {"best": 0, "tied": 0, "behind": 0, "unranked": 0} for k in controllers}
+    lanes: dict[str, list[tuple[float, str]]] = {k: [] for k in controllers}
+    total = 0
+    for st in studies:
+        for v in verdicts(st):
+            total += 1
+            for cell in (st.cell(v.condition, k) for k in st.controllers):
+                if cell is None:
+                    continue
+                key = ("best" if cell is v.best else "tied" if cell in v.ties
+                       else "unranked" if cell in v.unranked else "behind")
+                counts[cell.controller][key] += 1
+                if cell.lane_kept is not None:
+                    lanes[cell.controller].append((cell.lane_kept, f"{st.name} {v.condition}"))
+    lines = []
+    for k in controllers:
+        c = counts[k]
+        text = (f"- **{k}**: best in {c['best']} of {total} conditions, not separable from the"
+                f" best in {c['tied']}, behind it in {c['behind']}")
+        if c["unranked"]:
+            text += f", unranked (runs not ok) in {c['unranked']}"
+        if lanes[k]:
+            low, where = min(lanes[k])
+            high = max(r for r, _ in lanes[k])
+            text += (f"; lane kept in {_pct(high)} of runs everywhere" if low == high else
+                     f"; lane kept in {_pct(low)} (at {where}) to {_pct(high)} of runs")
+        lines.append(text + ".")
+    return lines
+
+
 def findings_markdown(studies: Sequence[Study]) -> str:
     """The findings, one bullet per study and condition, generated from the aggregates."""
     lines = ["SSD is the mean over seeds with its 95% Student-t interval [low, high], in m^2;"
-             " a controller is ranked only if every one of its runs ended ok.", ""]
+             " a controller is ranked only if every one of its runs ended ok.", "",
+             "Per controller, over every study and condition:", "", *headline(studies), "",
+             "Per study and condition:", ""]
     for study in studies:
         lines.append(f"- **{study.name}** ({study.seeds} seeds per point):")
         for v in verdicts(study):

@@ -199,7 +199,7 @@ def test_lane_metrics_use_the_lane_half_width_minus_half_the_vehicle() -> None:
                              ref.lane_half_width)
     assert inside["max_lane_excursion_m"] == 0.6
     assert inside["lane_kept"] is True  # 0.6 <= 1.5 - 0.9
-    out = compute_metrics(_run([0.1, -0.61, 0.3], [0.0, 1.0, 2.0], [0.0] * 3),
+    out = compute_metrics(_run([0.1, -0.6 - 1e-9, 0.3], [0.0, 1.0, 2.0], [0.0] * 3),
                           ref.lane_half_width)
     assert out["lane_kept"] is False
 
@@ -403,6 +403,14 @@ def test_best_controller_claims_no_ranking_where_intervals_overlap() -> None:
     assert "no ranking claimed" in text
     assert "d (5 of 20 runs not ok)" in text
     assert "c2: no controller ended every run ok" in text
+    lines = rb.headline([s])
+    assert lines[0].startswith("- **a**: best in 1 of 2 conditions, not separable from the best"
+                               " in 0, behind it in 0, unranked (runs not ok) in 1")
+    assert lines[1].startswith("- **b**: best in 0 of 2 conditions, not separable from the best"
+                               " in 1, behind it in 0, unranked (runs not ok) in 1")
+    assert "lane kept in 100% of runs everywhere" in lines[0]
+    assert "- **c**: best in 0 of 2 conditions, not separable from the best in 0, behind it" \
+           " in 1; lane kept" in lines[2]
     rows = list(csv.DictReader(rb.robustness_csv([s]).splitlines()))
     by = {(r["condition"], r["controller"]): r for r in rows}
     assert by["c1", "a"]["best"] == "True"
