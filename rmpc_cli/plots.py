@@ -239,7 +239,7 @@ def grouped_boxplot(data: dict[str, dict[str, list[float]]], ylabel: str,
             continue
         parts = ax.boxplot(series, positions=positions, widths=width * 0.9, patch_artist=True,
                            manage_ticks=False, showfliers=True,
-                           flierprops={"markersize": 3})
+                           flierprops={"markersize": 3}, medianprops={"color": "black"})
         for box in parts["boxes"]:
             box.set(facecolor=f"C{j % 10}", alpha=0.6)
         ax.plot([], [], "s", color=f"C{j % 10}", alpha=0.6, label=controller)

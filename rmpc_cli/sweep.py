@@ -14,6 +14,7 @@ import contextlib
 import csv
 import io
 import itertools
+import json
 import math
 import os
 import re
@@ -203,7 +204,8 @@ class Plan:
     #: runs ended with status ``error`` and the first one's message (set by execute_plans)
     failed: int = 0
     first_error: str = ""
-    #: the rows as they arrived (``index<TAB>csv line``), until write_summary orders them
+    #: the rows as they arrived (``index<TAB>csv record as JSON``), until write_summary
+    #: orders them
     spool: Path | None = None
 
 
@@ -387,7 +389,8 @@ def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
 
     def record(p_index: int, point: Point, row: dict[str, Any]) -> None:
         pl = plans[p_index]
-        spools[p_index].write(f"{point.index}\t{_row_line(pl, row)}")
+        # one spool line per row: a CSV record may span lines (a quoted newline), JSON not
+        spools[p_index].write(f"{point.index}\t{json.dumps(_row_line(pl, row))}\n")
         if row["status"] == "error":
             if not pl.failed:
                 pl.first_error = str(row["error"])
@@ -431,8 +434,6 @@ def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    import json
-
     value = json.loads(path.read_text(encoding="utf-8"))
     return value if isinstance(value, dict) else {}
 
@@ -473,7 +474,7 @@ def _spooled_summary(pl: Plan, spool: Path) -> str:
     with spool.open(encoding="utf-8", newline="") as fh:
         for line in fh:
             index, _, text = line.partition("\t")
-            lines[int(index)] = text
+            lines[int(index)] = json.loads(text)
     missing = [p.index for p in pl.points if p.index not in lines]
     if missing:
         raise ValueError(f"{spool}: no row for grid points {missing[:5]}")

@@ -250,11 +250,13 @@ def test_one_metrics_registry() -> None:
 
 
 class Reversed:
-    """An executor that yields results in reverse order (a worst-case completion order)."""
+    """An executor that yields results in reverse order (a worst-case completion order);
+    task 1 fails with a two-line message."""
 
     def run(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
         for task in reversed(list(tasks)):
-            yield compute(task)
+            yield (TaskResult(task.index, error="worker failed: first\nsecond")
+                   if task.index == 1 else compute(task))
 
 
 def test_summary_is_in_grid_order_whatever_the_completion_order(step_spec: Path,
@@ -273,6 +275,10 @@ def test_summary_is_in_grid_order_whatever_the_completion_order(step_spec: Path,
     assert not any(p.name.startswith(".") for p in path.parent.iterdir()), "spool left over"
     rows = read_csv(path)
     assert [r["seed"] for r in rows] == ["0", "1", "2", "3"]
+    assert [r["status"] for r in rows] == ["ok", "error", "ok", "ok"]
+    assert rows[1]["error"] == "worker failed: first\nsecond"
+    assert pl.failed == 1
+    assert pl.first_error == "worker failed: first\nsecond"
     assert [r["run_id"] for r in rows] == [p.folder.name for p in pl.points]
 
 
