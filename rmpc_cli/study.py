@@ -102,10 +102,15 @@ def plan_study(path: Path, out_root: Path, seeds: int | None = None,
     params = [SweepParam(CONTROLLER_PARAM, CONTROLLER_PARAM, controllers),
               *(SweepParam(k, dotted_key(k), list(v)) for k, v in block.factors.items()),
               SweepParam(SEED_PARAM, ALIASES["seed"], list(range(n_seeds)))]
+    # the seed never makes a point invalid: check the grid at one seed first, so that a bad
+    # value is reported once per point of the other axes, not once per seed
+    probe = [*params[:-1], SweepParam(SEED_PARAM, ALIASES["seed"], [0])]
     plans = []
     for label, reference in block.references.items():
         data = {**spec, "name": f"{block.name}_{label}", "reference": reference}
-        plans.append(plan(data, path.parent, params, out_root, f"{path} [{label}]",
+        where = f"{path} [{label}]"
+        plan(data, path.parent, probe, out_root, where, duration_cap=duration_cap)
+        plans.append(plan(data, path.parent, params, out_root, where,
                           duration_cap=duration_cap))
     return plans
 

@@ -349,7 +349,9 @@ def test_a_bad_study_file_exits_2_and_writes_nothing(tmp_path: Path) -> None:
     bad.write_text(STUDY.replace("noise: [0.0, 0.1]", "noise: [0.0, -1.0]"), encoding="utf-8")
     result = study(str(bad), "--out", str(tmp_path / "out"))
     assert result.exit_code == 2
-    assert "output_noise_std" in result.output
+    # one line per bad point of the other axes (2 controllers), not one per seed
+    lines = [line for line in result.output.splitlines() if "output_noise_std" in line]
+    assert len(lines) == 2, result.output
     assert not (tmp_path / "out").exists()
 
 
