@@ -30,6 +30,8 @@ from rmpc_cli.results import FIGURES_DIR, SPEC_FILE, atomic_write_text
 #: summary.csv columns naming the controller, in order of preference
 CONTROLLER_COLUMNS = ("controller", "model", "controller.model")
 METRIC = "ssd_m2"
+#: other metrics whose cell means the report shows beside the SSD
+EXTRA = ("max_lane_excursion_m", "overrun_fraction")
 REPORT_MD = "robustness.md"
 REPORT_CSV = "robustness.csv"
 FINDINGS_MD = "findings.md"
@@ -50,6 +52,8 @@ class Cell:
     mean: float | None
     half: float | None
     values: list[float] = field(default_factory=list)
+    #: means of the other reported metrics (:data:`EXTRA`), None where no run has one
+    extra: dict[str, float | None] = field(default_factory=dict)
 
     @property
     def ok_fraction(self) -> float:
@@ -149,7 +153,8 @@ def load_study(folder: Path) -> Study:
         cells[condition, controller] = Cell(
             controller, condition, int(agg["n"]), int(agg["n_ok"]),
             _float(agg.get("lane_kept_fraction")), _float(agg.get(f"{METRIC}_mean")),
-            _float(agg.get(f"{METRIC}_ci95")))
+            _float(agg.get(f"{METRIC}_ci95")),
+            extra={m: _float(agg.get(f"{m}_mean")) for m in EXTRA})
         conditions += [condition] if condition not in conditions else []
         controllers += [controller] if controller not in controllers else []
     for row in rows:
@@ -295,7 +300,8 @@ def robustness_csv(studies: Sequence[Study]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["study", "condition", "controller", "n", "n_ok", "ok_fraction",
                      "lane_kept_fraction", f"{METRIC}_mean", f"{METRIC}_ci95",
-                     f"{METRIC}_low", f"{METRIC}_high", "rank", "best", "separable_from_best"])
+                     f"{METRIC}_low", f"{METRIC}_high", "rank", "best", "separable_from_best",
+                     *(f"{m}_mean" for m in EXTRA)])
     for study in studies:
         for v in verdicts(study):
             for controller in study.controllers:
@@ -315,7 +321,9 @@ def robustness_csv(studies: Sequence[Study]) -> str:
                     "" if lo_hi is None else repr(lo_hi[0]),
                     "" if lo_hi is None else repr(lo_hi[1]),
                     "" if rank is None else rank, cell is v.best,
-                    "" if separable is None else separable])
+                    "" if separable is None else separable,
+                    *("" if cell.extra.get(m) is None else repr(cell.extra[m])
+                      for m in EXTRA)])
     return buf.getvalue()
 
 
@@ -332,14 +340,17 @@ def _table(study: Study) -> list[str]:
 
 
 def _cells_table(study: Study) -> list[str]:
-    lines = ["| condition | controller | n | ok | lane kept | SSD mean [95% CI] m^2 |",
-             "|---|---|---:|---:|---:|---|"]
+    lines = ["| condition | controller | n | ok | lane kept | SSD mean [95% CI] m^2 | "
+             "max lane excursion m (mean) | overrun fraction (mean) |",
+             "|---|---|---:|---:|---:|---|---:|---:|"]
     for condition in study.conditions:
         for controller in study.controllers:
             c = study.cell(condition, controller)
             if c is not None:
                 lines.append(f"| {condition} | {controller} | {c.n} | {_pct(c.ok_fraction)} | "
-                             f"{_pct(c.lane_kept)} | {_with_interval(c)} |")
+                             f"{_pct(c.lane_kept)} | {_with_interval(c)} | "
+                             f"{_num(c.extra.get('max_lane_excursion_m'))} | "
+                             f"{_num(c.extra.get('overrun_fraction'))} |")
     return lines
 
 

@@ -317,6 +317,9 @@ def test_study_runs_writes_aggregates_and_the_report(study_file: Path,
                     and f"noise={c['noise']}" == r["condition"])
         assert r["ssd_m2_mean"] == cell["ssd_m2_mean"]
         assert r["lane_kept_fraction"] == cell["lane_kept_fraction"]
+        assert r["max_lane_excursion_m_mean"] == cell["max_lane_excursion_m_mean"]
+        assert r["overrun_fraction_mean"] == cell["overrun_fraction_mean"]
+    assert "max lane excursion m (mean)" in md
 
 
 def test_study_resume_reruns_only_missing_runs(study_file: Path, tmp_path: Path) -> None:
