@@ -306,22 +306,31 @@ def sweep(
             executor = Executor(workers or default_workers(), scheduler,
                                 preload=() if no_plots else ("rmpc_cli.plots",))
             # The executor first: it forks its workers before the progress bar's thread runs.
+            # a large grid streams its rows to disk only: no table, no sweep figures
+            keep = len(grid.points) <= SWEEP_ROWS_SHOWN
             with executor, SweepProgress(f"sweep {grid.name}") as progress:
                 sw.execute_plans([grid], out_dir, executor, resume=resume,
-                                 plots=not no_plots, on_progress=progress)
+                                 plots=not no_plots, on_progress=progress, keep_rows=keep)
             summary = sw.write_summary(grid, out_dir)
-            if not no_plots:
+            if not no_plots and keep:
                 sw.sweep_figures(grid, out_dir)
-            _print_sweep(grid)
+            if keep:
+                _print_sweep(grid)
+            else:
+                out.print(f"{len(grid.points)} runs (no table or sweep figures above "
+                          f"{SWEEP_ROWS_SHOWN} runs)")
             out.print(f"summary: {summary}")
-            failed = [r for r in grid.rows if r["status"] == "error"]
-            if failed:
-                err.print(f"[bold red]error:[/] {len(failed)} of {len(grid.rows)} runs raised "
-                          f"(status error in {summary}); first: {_esc(failed[0]['error'])}",
+            if grid.failed:
+                err.print(f"[bold red]error:[/] {grid.failed} of {len(grid.points)} runs raised "
+                          f"(status error in {summary}); first: {_esc(grid.first_error)}",
                           highlight=False, soft_wrap=True)
                 raise typer.Exit(1)
     except KeyboardInterrupt:
         raise _interrupted() from None
+
+
+#: above this many runs ``rmpc sweep`` keeps no rows in memory (and prints none)
+SWEEP_ROWS_SHOWN = 1000
 
 
 def _print_sweep(grid: Any) -> None:

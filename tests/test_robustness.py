@@ -470,3 +470,19 @@ def test_the_shipped_studies_validate(tmp_path: Path) -> None:
     assert sorted(pl.name for pl in plans) == sorted(
         f"robust_{f}_{r}" for f in ("lr_scale", "noise", "speed_scale") for r in ("dlc", "track"))
     assert not (tmp_path / "robust_noise_dlc").exists()
+
+
+def test_a_large_sweep_streams_without_a_table(step_spec: Path, tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from rmpc_cli import cli
+
+    monkeypatch.setattr(cli, "SWEEP_ROWS_SHOWN", 3)
+    exp = seed_sweep(step_spec, tmp_path / "out")
+    result = runner.invoke(app, ["sweep", "noise", "seed", "--spec", str(step_spec), "--values",
+                                 "0.02,0.1", "--values", "0:4", "--no-plots", "--out",
+                                 str(tmp_path / "big")])
+    assert result.exit_code == 0, result.output
+    assert "10 runs (no table or sweep figures above 3 runs)" in result.output
+    big = tmp_path / "big" / "tmc"
+    assert _untimed(read_csv(big / "summary.csv")) == _untimed(read_csv(exp / "summary.csv"))
+    assert _untimed(read_csv(big / "aggregate.csv")) == _untimed(read_csv(exp / "aggregate.csv"))
