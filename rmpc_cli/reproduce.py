@@ -298,11 +298,18 @@ def reproduce(cwd: Path, out_root: Path, executor: Executor, *, quick: bool = Fa
               plans: list[Plan] | None = None) -> tuple[list[Plan], Path]:
     """Run every paper experiment (sweeps as sweeps) and write the report (``plans``: the
     experiments already planned by :func:`plan_all`)."""
+    from rmpc_cli.robustness import add_to_reproduction
+    from rmpc_cli.study import small_study_plans
+
     if plans is None:
         plans = plan_all(paper_specs(cwd), out_root, quick, allowed)
+    small = small_study_plans(cwd, out_root, quick, QUICK_DURATION_S)
     execute_plans(plans, out_root, executor, plots=True, on_progress=on_progress)
+    execute_plans(small, out_root, executor, plots=False, on_progress=on_progress)
     for pl in plans:
         if pl.is_sweep:
             write_summary(pl, out_root)
             sweep_figures(pl, out_root)
-    return plans, write_report(plans, out_root, quick)
+    report = write_report(plans, out_root, quick)
+    add_to_reproduction(report, [write_summary(pl, out_root).parent for pl in small])
+    return [*plans, *small], report

@@ -26,6 +26,8 @@ from rmpc_cli.errors import SpecError, UserError
 from rmpc_cli.experiment import Resolved, resolve
 from rmpc_cli.files import FileProblem, data_file, short
 from rmpc_cli.limits import MAX_MAGNITUDE, MAX_STEPS, MAX_SWEEP_RUNS, MIN_POSITIVE
+from rmpc_cli.references import build_reference
+from rmpc_cli.references.base import Reference
 from rmpc_cli.spec import (
     TINY_OK,
     ExperimentSpec,
@@ -110,7 +112,8 @@ def check_point(data: dict[str, Any], base_dir: Path, locator: Locator,
 
 
 def check(data: dict[str, Any], base_dir: Path, locator: Locator,
-          allowed: Sequence[Path] = ()) -> tuple[ExperimentSpec, Resolved]:
+          allowed: Sequence[Path] = (),
+          references: dict[Any, Reference] | None = None) -> tuple[ExperimentSpec, Resolved]:
     """Validate one run's spec mapping completely: the spec, and the spec resolved.
 
     Parameters
@@ -123,6 +126,9 @@ def check(data: dict[str, Any], base_dir: Path, locator: Locator,
         Where each key came from, for the messages.
     allowed : sequence of Path
         Extra folders data files may be read from (``--allow-dir``).
+    references : dict, optional
+        References already built, by reference block: a sweep's points share them (they are
+        immutable, and a path's samples are the largest part of a point). Filled in here.
 
     Returns
     -------
@@ -150,7 +156,16 @@ def check(data: dict[str, Any], base_dir: Path, locator: Locator,
             raise SpecError(locator.problem("reference.file", exc.reason)) from None
     _check_steps(spec, locator, defaulted=False)
     stage = "reference.file" if isinstance(spec.reference, WaypointsRef) else "reference"
-    resolved: Resolved = _build(stage, locator, lambda: resolve(spec, base_dir))
+
+    def build() -> Resolved:
+        if references is None:
+            return resolve(spec, base_dir)
+        shared = references.get(spec.reference)
+        if shared is None:
+            shared = references[spec.reference] = build_reference(spec.reference, base_dir)
+        return resolve(spec, base_dir, shared)
+
+    resolved: Resolved = _build(stage, locator, build)
     if spec.simulation.duration is None:
         _check_steps(resolved.spec, locator, defaulted=True)
     initial = spec.plant.initial

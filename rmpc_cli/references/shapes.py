@@ -73,18 +73,23 @@ def _culprit(ref: _Ref, default: str) -> str:
 
 def _build(ref: _Ref, points: FloatArray | None) -> PathReference:
     if isinstance(ref, LaneChangeRef):
-        return PathReference(paths.lane_change(ref.offset, ref.start, ref.length))
+        return PathReference(paths.lane_change(ref.offset, ref.start, ref.length),
+                             lane_width=ref.lane_width)
     if isinstance(ref, DoubleLaneChangeRef):
         path, cones = paths.double_lane_change(ref.start, ref.vehicle_width)
-        return PathReference(path, cones)
+        lanes = paths.dlc_lanes(path, paths.dlc_sections(ref.start, ref.vehicle_width))
+        return PathReference(path, cones, lane_width=ref.lane_width, lanes=lanes)
     if isinstance(ref, CircleRef):
         path = paths.circle(ref.radius)
-        return PathReference(path, period=path.length, laps=ref.laps)
+        return PathReference(path, period=path.length, laps=ref.laps,
+                             lane_width=ref.lane_width)
     if isinstance(ref, FigureEightRef):
         path = paths.figure_eight(ref.radius)
-        return PathReference(path, period=path.length, laps=ref.laps)
+        return PathReference(path, period=path.length, laps=ref.laps,
+                             lane_width=ref.lane_width)
     if isinstance(ref, TrackRef):
-        return PathReference(paths.track())
+        return PathReference(paths.track(), lane_width=ref.lane_width)
     if isinstance(ref, WaypointsRef) and points is not None:
-        return PathReference(paths.waypoints(points, ref.smoothing))
+        return PathReference(paths.waypoints(points, ref.smoothing),
+                             lane_width=ref.lane_width)
     raise ReferenceDataError(f"reference.shape: {ref!r} is not a path shape")
