@@ -126,7 +126,8 @@ def plan_study(path: Path, out_root: Path, seeds: int | None = None,
     controllers = [Preset(label, tuple(settings.items()))
                    for label, settings in block.controllers.items()]
     params = [SweepParam(CONTROLLER_PARAM, CONTROLLER_PARAM, controllers),
-              *(SweepParam(k, dotted_key(k), list(v)) for k, v in block.factors.items()),
+              *(SweepParam(k, dotted_key(k), list(v), _place(path, lines, ("study", "factors", k)))
+                for k, v in block.factors.items()),
               SweepParam(SEED_PARAM, ALIASES["seed"], list(range(n_seeds)))]
     # the seed never makes a point invalid: check the grid at one seed first, so that a bad
     # value is reported once per point of the other axes, not once per seed

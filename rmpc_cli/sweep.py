@@ -463,6 +463,10 @@ def execute_plans(plans: Sequence[Plan], out_root: Path, executor: Executor, *,
     finally:
         for fh in spools:
             fh.close()
+        for pl in plans:  # a single run has no summary.csv: its spool is not needed
+            if not pl.is_sweep and pl.spool is not None:
+                pl.spool.unlink(missing_ok=True)
+                pl.spool = None
     if keep_rows:
         for i, pl in enumerate(plans):
             pl.rows = [rows[i, point.index] for point in pl.points]

@@ -352,9 +352,13 @@ def test_a_bad_study_file_exits_2_and_writes_nothing(tmp_path: Path) -> None:
     bad.write_text(STUDY.replace("noise: [0.0, 0.1]", "noise: [0.0, -1.0]"), encoding="utf-8")
     result = study(str(bad), "--out", str(tmp_path / "out"))
     assert result.exit_code == 2
-    # one line per bad point of the other axes (2 controllers), not one per seed
+    # the problem every point shares is one line (not one per controller or seed), placed at
+    # the factor's line of the study file
     lines = [line for line in result.output.splitlines() if "output_noise_std" in line]
-    assert len(lines) == 2, result.output
+    assert len(lines) == 1, result.output
+    factor_line = next(i for i, text in enumerate(bad.read_text().splitlines(), 1)
+                       if "noise: [0.0, -1.0]" in text)
+    assert f"bad.yaml:{factor_line} [" in lines[0], lines[0]
     assert not (tmp_path / "out").exists()
 
 
