@@ -312,13 +312,13 @@ class Disturbance(_Block):
 
 
 #: The estimator's disturbance models each controller's prediction can take (the bias enters
-#: the controller's model: docs/estimation.md). ``nmpc`` takes none until it is wired in.
+#: the controller's model: docs/estimation.md).
 DISTURBANCE_MODELS: dict[str, tuple[str, ...]] = {
     "baseline": ("none", "input", "output"),
     "weight_tuning": ("none", "input", "output"),
     "position": ("none", "input", "output"),
     "velocity": ("none", "input", "output"),
-    "nmpc": ("none",),
+    "nmpc": ("none", "input", "output"),
 }
 
 

@@ -66,8 +66,10 @@ def random_step(rng: np.random.Generator, ctrl: NonlinearMPC) -> tuple[Any, ...]
 
 
 def plain_cost(bike: Bicycle, ts: float, weights: Any, p: int, m: int, moves: np.ndarray,
-               measured: np.ndarray, window: Window, u_prev: float) -> float:
-    """The NLP cost by a plain loop in the global frame, written from its definition."""
+               measured: np.ndarray, window: Window, u_prev: float, slip_bias: float = 0.0,
+               heading_bias: float = 0.0) -> float:
+    """The NLP cost by a plain loop in the global frame, written from its definition: the
+    model's input is ``u + slip_bias``, the predicted measured heading ``psi + heading_bias``."""
     s = np.array(measured, dtype=float)
     total = 0.0
     last = u_prev
@@ -77,7 +79,7 @@ def plain_cost(bike: Bicycle, ts: float, weights: Any, p: int, m: int, moves: np
             total += (weights.input_rate * (u - last)) ** 2
             last = u
         total += (weights.input * u) ** 2
-        s = bike.euler(s, u, ts)
+        s = bike.euler(s, u + slip_bias, ts)
         th = float(window.headings[i])
         q = window.points[i]
         lateral = -math.sin(th) * (s[0] - q[0]) + math.cos(th) * (s[1] - q[1])
@@ -86,7 +88,8 @@ def plain_cost(bike: Bicycle, ts: float, weights: Any, p: int, m: int, moves: np
             target -= 2 * math.pi
         while target - measured[2] < -math.pi:
             target += 2 * math.pi
-        total += (weights.output * lateral) ** 2 + (weights.heading * (s[2] - target)) ** 2
+        total += (weights.output * lateral) ** 2 \
+            + (weights.heading * (s[2] + heading_bias - target)) ** 2
     return total
 
 
@@ -142,8 +145,7 @@ def test_nlp_cost_equals_a_plain_evaluation() -> None:
         sqp = ctrl.method
         assert sqp is not None
         assert not isinstance(sqp, IpoptNLP)
-        _, _, from_maps, _ = sqp._model(moves, float(measured[2]), measured, window, u_prev,
-                                        True)
+        from_maps = sqp.cost_from_maps(moves, measured, window, u_prev)
         assert from_maps == pytest.approx(expected, rel=1e-9)
         assert expected > 0.0
 
@@ -246,6 +248,7 @@ def test_a_failed_qp_applies_the_next_move_of_the_previous_plan(
     assert plan is not None
     monkeypatch.setattr(CondensedQP, "solve_matrices",
                         lambda self, h, f, u: QPSolution(None, "failed", 0))
+    monkeypatch.setattr(CondensedQP, "solve_prepared", lambda self, h, f: (None, 0))
     failed = ctrl.step(measured, window)
     assert failed.status == "failed"
     assert failed.beta == float(plan[1])
@@ -402,3 +405,145 @@ def test_nmpc_experiments_validate_and_run(path: Path, tmp_path: Path) -> None:
     res = runner.invoke(app, ["run", str(path), "--set", "simulation.duration=1.0",
                               "--no-plots", "--out", str(tmp_path / "out")])
     assert res.exit_code == 0, res.output
+
+
+# ------------------------------------------------------------------ the estimator's biases
+
+BIAS_WEIGHTS = {"output": 10.0, "heading": 2.0, "input": 0.05, "input_rate": 0.1}
+
+
+@pytest.mark.parametrize(("p", "m", "heading"), [(20, 5, 0.0), (20, 5, 2.0), (7, 7, 2.0),
+                                                 (1, 1, 2.0), (12, 1, 0.0), (40, 5, 2.0)])
+def test_sqp_qp_equals_the_trajectory_linearization(p: int, m: int, heading: float) -> None:
+    """The SQP's own build of the QP at an iterate (residuals.Residuals) equals
+    position/trajectory's maps linearized along it (PositionKernel.trajectory_maps, itself
+    checked against the generic condensing in tests/test_bias.py), with biases."""
+    weights = {**BIAS_WEIGHTS, "heading": heading}
+    ctrl = nmpc(horizon=p, control_horizon=m, weights=weights)
+    sqp = ctrl.method
+    assert sqp is not None
+    assert not isinstance(sqp, IpoptNLP)
+    rng = np.random.default_rng(100 * p + m)
+    moved = 0.0
+    for _ in range(20):
+        start, measured, window, u_prev = random_step(rng, ctrl)
+        d, hb = rng.uniform(-0.05, 0.05), rng.uniform(-0.2, 0.2)
+        lat, head = sqp.kernel.trajectory_maps(float(measured[2]), start[sqp._blocked] + d,
+                                               window, measured, d, hb)
+        ref_hess, ref_grad = sqp.qp.finish(lat, head, u_prev)
+        sqp.residuals.prepare(measured, window, d, hb)
+        hess, grad, free = sqp.qp.finish_with_free(sqp.residuals.maps(start), u_prev)
+        scale = max(float(np.abs(ref_hess).max()), float(np.abs(ref_grad).max()))
+        np.testing.assert_allclose(hess, ref_hess, rtol=1e-12, atol=1e-13 * scale)
+        np.testing.assert_allclose(grad, ref_grad, rtol=1e-12, atol=1e-13 * scale)
+        sqp.residuals.prepare(measured, window)
+        _, plain_grad, _ = sqp.qp.finish_with_free(sqp.residuals.maps(start), u_prev)
+        moved = max(moved, float(np.abs(grad - plain_grad).max()) / scale)
+        # the free entry is the squared (scaled) residuals at the iterate
+        expected = plain_cost(ctrl.bike, ctrl.ts, ctrl.weights, p, m, start, measured,
+                              window, u_prev, d, hb)
+        hu = hess @ start
+        from_qp = 0.5 * (free + start @ hu) + start @ grad \
+            + ctrl.weights.input_rate**2 * u_prev**2
+        assert from_qp == pytest.approx(expected, rel=1e-9)
+    assert moved > 1e-4  # the biases change the QP
+
+
+def test_nlp_cost_with_biases_equals_a_plain_evaluation() -> None:
+    """With a slip and a heading bias: forward simulation, CasADi, and the SQP's QP."""
+    ctrl = nmpc(weights=BIAS_WEIGHTS, horizon=15, control_horizon=4)
+    ipopt = nmpc("ipopt", weights=BIAS_WEIGHTS, horizon=15, control_horizon=4)
+    assert isinstance(ipopt.method, IpoptNLP)
+    sqp = ctrl.method
+    assert sqp is not None
+    assert not isinstance(sqp, IpoptNLP)
+    problem = StepProblem(ctrl.hz, ctrl.bike, ctrl.ts, ctrl.weights)
+    rng = np.random.default_rng(5)
+    for _ in range(25):
+        _start, measured, window, u_prev = random_step(rng, ctrl)
+        moves = rng.uniform(-0.4, 0.4, ctrl.m)
+        d, hb = rng.uniform(-0.05, 0.05), rng.uniform(-0.2, 0.2)
+        expected = plain_cost(ctrl.bike, ctrl.ts, ctrl.weights, ctrl.p, ctrl.m, moves,
+                              measured, window, u_prev, d, hb)
+        unbiased = plain_cost(ctrl.bike, ctrl.ts, ctrl.weights, ctrl.p, ctrl.m, moves,
+                              measured, window, u_prev)
+        assert abs(expected - unbiased) > 1e-3 * expected  # the biases matter
+        problem.set(measured, window, u_prev, d, hb)
+        assert problem.cost(moves) == pytest.approx(expected, rel=1e-12)
+        params = ipopt.method.parameters(measured, window, u_prev, d, hb)
+        assert ipopt.method.cost(moves, params) == pytest.approx(expected, rel=1e-12)
+        assert sqp.cost_from_maps(moves, measured, window, u_prev, d, hb) == pytest.approx(
+            expected, rel=1e-9)
+
+
+def test_converged_sqp_with_biases_equals_ipopt() -> None:
+    """Random steps with a slip and a heading bias: SQP and IPOPT to 1e-6 rad, and the bias
+    moves the optimum."""
+    sqp = nmpc(weights=BIAS_WEIGHTS)
+    ipopt = nmpc("ipopt", weights=BIAS_WEIGHTS)
+    assert sqp.method is not None
+    assert ipopt.method is not None
+    rng = np.random.default_rng(21)
+    worst, moved = 0.0, 0.0
+    for _ in range(40):
+        start, measured, window, u_prev = random_step(rng, sqp)
+        d, hb = rng.uniform(-0.05, 0.05), rng.uniform(-0.2, 0.2)
+        ours, _, norm = sqp.method.solve(start, measured, window, u_prev, d, hb)
+        ref, _, _ = ipopt.method.solve(start, measured, window, u_prev, d, hb)
+        assert ours.status == ref.status == "optimal"
+        assert ours.u is not None
+        assert ref.u is not None
+        assert norm <= 1e-8
+        worst = max(worst, float(np.max(np.abs(ours.u - ref.u))))
+        plain, _, _ = sqp.method.solve(start, measured, window, u_prev)
+        assert plain.u is not None
+        moved = max(moved, float(np.max(np.abs(plain.u - ours.u))))
+    assert worst <= 1e-6
+    assert moved > 1e-3
+
+
+@pytest.mark.parametrize("model", ["input", "output"])
+def test_real_time_iteration_with_bias_is_position_trajectory(model: str) -> None:
+    """With the Kalman filter's bias in the prediction, the RTI still reproduces
+    position/trajectory bit for bit (heading weighted so a heading bias acts)."""
+    blocks: dict[str, Any] = {
+        "disturbance": {"output_noise_std": 0.02, "noise_on": ["x", "y", "psi"], "seed": 3,
+                        "slip_offset": 0.02},
+        "estimator": {"type": "kalman", "disturbance_model": model},
+        "plant": {"lr_scale": 0.9}}
+    weights = {"heading": 0.5}
+    rti = closed_loop({"model": "nmpc", "nmpc": {"max_iterations": 1}, "weights": weights},
+                      10.0, **blocks)
+    ltv = closed_loop({"model": "position", "linearize": "trajectory", "weights": weights},
+                      10.0, **blocks)
+    assert rti.steps == ltv.steps == 200
+    for name in ("x", "y", "psi", "beta", "delta", "beta_cmd", "error", "iterations",
+                 "d_est"):
+        assert rti.data[name].tobytes() == ltv.data[name].tobytes(), name
+    assert float(np.max(np.abs(rti.data["d_est"]))) > 1e-3  # the bias really acted
+
+
+def steady_error(controller: dict[str, Any], **blocks: Any) -> float:
+    """Mean |cross-track error| (m) over the last 5 s of a 30 s straight-line run."""
+    data: dict[str, Any] = {"name": "t", "controller": {"ts": 0.05, "horizon": 20,
+                                                         "control_horizon": 5, **controller},
+                            "reference": {"shape": "step", "amplitude": 0.0},
+                            "simulation": {"duration": 30.0}, **blocks}
+    resolved = resolve(validate_data(data), Path())
+    err = simulate(resolved.spec, resolved.reference).column("error")
+    return float(np.mean(np.abs(err[-100:])))
+
+
+@pytest.mark.parametrize("solver", ["default", "ipopt"])
+def test_input_model_makes_nmpc_offset_free(solver: str) -> None:
+    """nmpc + kalman + input model under a 0.01 rad slip offset on a straight path: the
+    steady cross-track error is at most 1 mm (as for position); without it, an offset."""
+    offset = {"disturbance": {"slip_offset": 0.01}}
+    block = {"model": "nmpc", "solver": solver}
+    with_input = steady_error(block, estimator={"type": "kalman", "disturbance_model": "input"},
+                              **offset)
+    assert with_input <= 1e-3
+    if solver == "default":
+        assert with_input < 1e-6  # in fact it vanishes
+        assert steady_error(block, **offset) > 2e-3  # without the estimator: the offset
+        assert steady_error(block, estimator={"type": "kalman"}, **offset) > 2e-3

@@ -188,7 +188,12 @@ def test_bad_estimator_input_is_one_line_exit_2(tmp_path: Path, extra: str, key:
     assert not (tmp_path / "r").exists()
 
 
-def test_disturbance_model_the_controller_cannot_use(tmp_path: Path) -> None:
+def test_disturbance_model_the_controller_cannot_use(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    # every controller takes every model today: the check stays, shown on a restricted table
+    from rmpc_cli import spec as spec_module
+
+    monkeypatch.setitem(spec_module.DISTURBANCE_MODELS, "nmpc", ("none",))
     spec = tmp_path / "bad.yaml"
     spec.write_text("name: bad_est\ncontroller: {model: nmpc}\nreference: {shape: step}\n"
                     "estimator:\n  type: kalman\n  disturbance_model: input\n")

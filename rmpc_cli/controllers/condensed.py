@@ -164,6 +164,34 @@ class CondensedQP:
         grad[0] -= self._rate2x2 * u_prev  # from (w_du (u_0 - u_prev))^2
         return hess, grad
 
+    def finish_with_free(self, maps: FloatArray, u_prev: float,
+                         ) -> tuple[FloatArray, FloatArray, float]:
+        """:meth:`finish` of the stacked error maps ``maps`` (rows, m + 1), also returning
+        the Gram matrix's free entry (the squared norm of the maps' free column)."""
+        gram = np.dot(maps.T, maps)
+        hess = gram[1:, 1:] + self._hess2
+        grad = gram[0, 1:]
+        grad[0] -= self._rate2x2 * u_prev
+        return hess, grad, float(gram[0, 0])
+
+    def set_rate_bounds(self, u_prev: float) -> None:
+        """Set the first move's bounds for :meth:`solve_prepared` (u_prev in rad)."""
+        m, dbeta = self._m, self._dbeta
+        self._up[m] = dbeta + u_prev
+        self._lo[m] = u_prev - dbeta
+
+    def solve_prepared(self, hess: FloatArray, grad: FloatArray) -> tuple[FloatArray | None,
+                                                                          int]:
+        """:meth:`solve_matrices` with the bounds of the last :meth:`set_rate_bounds`:
+        the moves (m,) or None when DAQP finds no solution, and DAQP's iterations."""
+        try:
+            x, _, flag, info = daqp.solve(hess, grad, self._const_rows, self._up, self._lo,
+                                          self._sense)
+        except (ValueError, ArithmeticError):
+            return None, 0
+        iters = int(info.get("iterations", 0))
+        return (x, iters) if flag in _OK_FLAGS else (None, iters)
+
     def solve(self, data: QPData) -> QPSolution:
         """Condense and solve; a DAQP failure is a failed solve."""
         hess, grad = self.matrices(data)

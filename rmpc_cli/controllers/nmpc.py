@@ -16,12 +16,18 @@ window's normal at reference point k: the cost and limits of every controller
 Two solvers of the same NLP (see ``docs/nmpc.md``):
 
 - :class:`SQP` (``solver: default``): Gauss-Newton SQP on the fast condensed QP + DAQP path.
-  Each iteration linearizes along the current iterate exactly as ``position`` with
-  ``linearize: trajectory`` does once (:meth:`PositionKernel.trajectory_maps`) and solves
-  that QP. The first step is taken in full; every later one passes a backtracking (Armijo)
-  line search on the true NLP cost (from the maps, or by forward simulation when it
-  backtracks). One iteration (``max_iterations: 1``) is the real-time iteration: the full QP
-  step from the shifted previous plan, which is the ``position``/``trajectory`` step.
+  Each iteration linearizes along the current iterate as ``position`` with
+  ``linearize: trajectory`` does once and solves that QP; the QP is built by
+  :class:`rmpc_cli.controllers.residuals.Residuals`, which does the window's part once per
+  step (the same QP as :meth:`PositionKernel.trajectory_maps` to round-off). The first step
+  is taken in full; every later one passes a backtracking (Armijo) line search on the true
+  NLP cost (from the QP, or by forward simulation when it backtracks). One iteration
+  (``max_iterations: 1``) is the real-time iteration: the full QP step from the shifted
+  previous plan, built by the very calls of the ``position``/``trajectory`` step.
+- The estimator's biases (:meth:`Controller.set_bias`) enter both solvers' model: the slip
+  bias ``d`` adds to the model's input (``psi_{i+1} = psi_i + Ts V / l_r sin(u_i + d)``,
+  and the same ``u_i + d`` in the position update; the input cost stays on ``u_i``), the
+  heading bias ``b`` to the predicted (measured) heading (``psi_k + b - th_k``).
 - :class:`IpoptNLP` (``solver: ipopt``): CasADi + IPOPT, built once as a function of the
   step's parameters, warm-started from the same shifted plan; the accuracy reference.
 """
@@ -38,6 +44,7 @@ from rmpc_cli.controllers.base import CostWeights, HorizonController, Limits, St
 from rmpc_cli.controllers.condensed import CondensedQP, Horizon
 from rmpc_cli.controllers.kernels import PositionKernel, normal_offset
 from rmpc_cli.controllers.qp import QPSolution, QPSolver
+from rmpc_cli.controllers.residuals import Residuals
 from rmpc_cli.plant import Bicycle, FloatArray
 from rmpc_cli.references.base import Window, unwrap_near
 
@@ -88,23 +95,29 @@ class StepProblem:
         self.wd2 = weights.input_rate**2
         self.psi0 = 0.0
         self.u_prev = 0.0
+        self.slip_bias = 0.0
         self.sin_th = self.cos_th = self.offset = self.target = np.zeros(hz.p)
 
-    def set(self, measured: FloatArray, window: Window, u_prev: float) -> None:
-        """Fix the step: measured state (3,), reference window, last applied input (rad)."""
+    def set(self, measured: FloatArray, window: Window, u_prev: float,
+            slip_bias: float = 0.0, heading_bias: float = 0.0) -> None:
+        """Fix the step: measured state (3,), reference window, last applied input (rad),
+        and the estimated biases (rad): the model's input is ``u + slip_bias``, the predicted
+        (measured) heading ``psi + heading_bias``."""
         off, sn, cs = normal_offset(window, measured)
         self.offset, self.sin_th, self.cos_th = off, sn, cs
         self.psi0 = float(measured[2])
-        self.target = unwrap_near(window.headings, self.psi0)
+        self.target = unwrap_near(window.headings, self.psi0) - heading_bias
         self.u_prev = float(u_prev)
+        self.slip_bias = float(slip_bias)
 
     def cost(self, moves: FloatArray) -> float:
         """The NLP cost of the blocked moves ``moves`` (m,), rad."""
         u = moves[self.blocked]
-        rise = np.cumsum(np.sin(u))
+        w = u + self.slip_bias  # the model's input
+        rise = np.cumsum(np.sin(w))
         rise *= self.kr
         psi = rise + self.psi0  # psi_1..psi_p
-        heading = u.copy()  # psi_i + u_i, i = 0..p-1
+        heading = w.copy()  # psi_i + w_i, i = 0..p-1
         heading[0] += self.psi0
         heading[1:] += psi[:-1]
         x = np.cumsum(np.cos(heading))
@@ -147,14 +160,17 @@ class SQP:
         self.problem = StepProblem(hz, bike, ts, weights)
         self.qp = qp
         self.kernel = PositionKernel(hz, bike, ts, qp)
+        self.residuals = Residuals(hz, bike, ts, qp)
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self._rate0 = weights.input_rate**2  # the cost's (w_du u_prev)^2 term, per rad^2
         self._blocked = self.problem.blocked
 
-    def solve(self, start: FloatArray, measured: FloatArray, window: Window,
-              u_prev: float) -> tuple[QPSolution, int, float]:
-        """Iterate from the moves ``start`` (m,).
+    def solve(self, start: FloatArray, measured: FloatArray, window: Window, u_prev: float,
+              slip_bias: float = 0.0, heading_bias: float = 0.0,
+              ) -> tuple[QPSolution, int, float]:
+        """Iterate from the moves ``start`` (m,), with the estimated biases (rad) in the
+        model (see :meth:`StepProblem.set`).
 
         Returns the solution (status ``optimal`` when converged, ``inaccurate`` when stopped
         at ``max_iterations``, ``failed`` when the first QP fails; ``iterations`` is the sum
@@ -164,66 +180,90 @@ class SQP:
         cost there (the linearization is exact at its own point), so the line search needs a
         forward simulation only when it backtracks.
         """
-        qp = self.qp
-        rti = self.max_iterations == 1
+        if self.max_iterations == 1:
+            return self._real_time(start, measured, window, u_prev, slip_bias, heading_bias)
+        qp, res = self.qp, self.residuals
+        res.prepare(measured, window, slip_bias, heading_bias)
+        qp.set_rate_bounds(u_prev)
         moves = start
-        psi0 = float(measured[2])
-        hess, grad, current, hu = self._model(moves, psi0, measured, window, u_prev, False)
+        hess, grad, free = qp.finish_with_free(res.maps(moves), u_prev)
+        hu: FloatArray | None = None  # H U at ``moves``, once its cost is known
+        current = math.nan
         qp_iters = 0
         norm = math.inf
         unset = True  # the forward-simulation cost is set up only when a step backtracks
         for it in range(1, self.max_iterations + 1):
-            sol = qp.solve_matrices(hess, grad, u_prev)
-            qp_iters += sol.iterations
-            if sol.u is None:
+            new, n_qp = qp.solve_prepared(hess, grad)
+            qp_iters += n_qp
+            if new is None:
                 if it == 1:
                     return QPSolution(None, "failed", qp_iters), it, math.inf
                 # keep the last (feasible) iterate: usable, but not converged
                 return QPSolution(moves, "inaccurate", qp_iters), it - 1, norm
-            direction = sol.u - moves
-            norm = float(np.abs(direction).max())
-            if rti or norm <= self.tolerance:
-                # the real-time iteration takes the full step; so does a converged one
-                status = "optimal" if norm <= self.tolerance else "inaccurate"
-                return QPSolution(sol.u, status, qp_iters), it, norm
-            trial_moves = sol.u
-            hess_t, grad_t, trial, hu_t = self._model(trial_moves, psi0, measured, window,
-                                                      u_prev, True)
+            direction = new - moves
+            norm = _max_abs(direction)
+            if norm <= self.tolerance:
+                return QPSolution(new, "optimal", qp_iters), it, norm
+            trial_moves = new
+            hess_t, grad_t, free_t = qp.finish_with_free(res.maps(trial_moves), u_prev)
+            hu_t: FloatArray | None = None
             # The first step is the real-time iteration's full step (the warm start need not
             # be feasible, so no descent is promised there); from then on every iterate is
             # feasible and the step must decrease the true cost enough (Armijo)
             if it > 1:
+                if hu is None:
+                    hu = np.dot(hess, moves)
+                    current = self._cost(moves, hu, grad, free, u_prev)
                 slope = min(float(np.dot(hu + grad, direction)), 0.0)  # grad J . d
                 slack = 1e-13 * (1.0 + abs(current))  # round-off of the cost near optimum
+                hu_t = np.dot(hess_t, trial_moves)
+                trial = self._cost(trial_moves, hu_t, grad_t, free_t, u_prev)
                 if trial > current + ARMIJO * slope + slack:
                     if unset:
-                        self.problem.set(measured, window, u_prev)
+                        self.problem.set(measured, window, u_prev, slip_bias, heading_bias)
                         unset = False
                     step = self._backtrack(moves, direction, current, slope, slack)
                     trial_moves = moves + step * direction
-                    hess_t, grad_t, trial, hu_t = self._model(trial_moves, psi0, measured,
-                                                              window, u_prev, True)
-            moves, current, hess, grad, hu = trial_moves, trial, hess_t, grad_t, hu_t
+                    hess_t, grad_t, free_t = qp.finish_with_free(res.maps(trial_moves),
+                                                                 u_prev)
+                    hu_t = np.dot(hess_t, trial_moves)
+                    trial = self._cost(trial_moves, hu_t, grad_t, free_t, u_prev)
+                current = trial
+            moves, hess, grad, free, hu = trial_moves, hess_t, grad_t, free_t, hu_t
         return QPSolution(moves, "inaccurate", qp_iters), self.max_iterations, norm
 
-    def _model(self, moves: FloatArray, psi0: float, measured: FloatArray, window: Window,
-               u_prev: float, with_cost: bool,
-               ) -> tuple[FloatArray, FloatArray, float, FloatArray]:
-        """The QP ``(H, f)`` linearized along ``moves`` (m,), the true cost there (NaN
-        unless ``with_cost``) and ``H @ moves`` (so the gradient there is ``H U + f``)."""
-        lat, head = self.kernel.trajectory_maps(psi0, moves[self._blocked], window, measured)
+    def _real_time(self, start: FloatArray, measured: FloatArray, window: Window,
+                   u_prev: float, slip_bias: float, heading_bias: float,
+                   ) -> tuple[QPSolution, int, float]:
+        """One full QP step along ``start``: the same calls on the same arrays as
+        ``position`` with ``linearize: trajectory`` (so the same bits)."""
+        nominal = start[self._blocked]
+        if slip_bias:
+            nominal = nominal + slip_bias
+        lat, head = self.kernel.trajectory_maps(float(measured[2]), nominal, window, measured,
+                                                slip_bias, heading_bias)
         hess, grad = self.qp.finish(lat, head, u_prev)
-        hu: FloatArray = np.dot(hess, moves)
-        if not with_cost:
-            return hess, grad, math.nan, hu
-        # cost = 1/2 [1, U]' Gram [1, U] + U' C U + rate terms in u_prev (see CondensedQP)
-        col = lat[:, 0]
-        free = np.dot(col, col)
-        if head is not None:
-            col = head[:, 0]
-            free += np.dot(col, col)
-        cost = 0.5 * (free + np.dot(moves, hu)) + np.dot(moves, grad)
-        return hess, grad, float(cost) + self._rate0 * u_prev**2, hu
+        sol = self.qp.solve_matrices(hess, grad, u_prev)
+        if sol.u is None:
+            return QPSolution(None, "failed", sol.iterations), 1, math.inf
+        norm = _max_abs(sol.u - start)
+        status = "optimal" if norm <= self.tolerance else "inaccurate"
+        return QPSolution(sol.u, status, sol.iterations), 1, norm
+
+    def _cost(self, moves: FloatArray, hu: FloatArray, grad: FloatArray, free: float,
+              u_prev: float) -> float:
+        """The true cost at ``moves`` from the QP built there: ``1/2 [1, U]' Gram [1, U]``
+        plus the rate term in u_prev (see :meth:`CondensedQP.finish`), with ``hu = H U``."""
+        cost = 0.5 * (free + float(np.dot(moves, hu))) + float(np.dot(moves, grad))
+        return cost + self._rate0 * u_prev**2
+
+    def cost_from_maps(self, moves: FloatArray, measured: FloatArray, window: Window,
+                       u_prev: float, slip_bias: float = 0.0,
+                       heading_bias: float = 0.0) -> float:
+        """The cost at ``moves`` (m,) as the SQP reads it off its QP (for the tests)."""
+        self.residuals.prepare(measured, window, slip_bias, heading_bias)
+        hess, grad, free = self.qp.finish_with_free(self.residuals.maps(moves), u_prev)
+        return self._cost(moves, np.dot(hess, moves), grad, free, u_prev)
 
     def _backtrack(self, moves: FloatArray, direction: FloatArray, current: float,
                    slope: float, slack: float) -> float:
@@ -238,11 +278,21 @@ class SQP:
         return 1.0
 
 
+def _max_abs(values: FloatArray) -> float:
+    """``max |v|`` of a short vector (NaN when any entry is not finite)."""
+    items: list[float] = values.tolist()
+    if not math.isfinite(sum(items)):
+        return math.nan
+    return max(map(abs, items))
+
+
 class IpoptNLP:
     """The same NLP in CasADi, solved by IPOPT (``solver: ipopt``), built once.
 
     Parameters are those of :class:`StepProblem` plus the ``limits``. The NLP's parameter
-    vector is ``[psi0, u_prev, sin th (p), cos th (p), offset (p), target heading (p)]``.
+    vector is ``[psi0, u_prev, slip bias, heading bias, sin th (p), cos th (p), offset (p),
+    target heading (p)]``: the model's input is ``u + slip bias``, the predicted (measured)
+    heading ``psi + heading bias`` (see :meth:`StepProblem.set`).
     """
 
     name = "ipopt"
@@ -255,20 +305,22 @@ class IpoptNLP:
         tv = ts * bike.speed
         kr = tv / bike.lr
         moves = ca.SX.sym("U", m)
-        par = ca.SX.sym("P", 2 + 4 * p)
-        psi, u_prev = par[0], par[1]
-        sn, cs = par[2:2 + p], par[2 + p:2 + 2 * p]
-        off, target = par[2 + 2 * p:2 + 3 * p], par[2 + 3 * p:]
+        par = ca.SX.sym("P", 4 + 4 * p)
+        psi, u_prev, slip, hbias = par[0], par[1], par[2], par[3]
+        sn, cs = par[4:4 + p], par[4 + p:4 + 2 * p]
+        off, target = par[4 + 2 * p:4 + 3 * p], par[4 + 3 * p:]
         x: Any = 0.0
         y: Any = 0.0
         cost: Any = 0.0
         for i in range(p):
             u = moves[min(i, m - 1)]
-            x = x + tv * ca.cos(psi + u)
-            y = y + tv * ca.sin(psi + u)
-            psi = psi + kr * ca.sin(u)
+            w = u + slip  # the model's input
+            x = x + tv * ca.cos(psi + w)
+            y = y + tv * ca.sin(psi + w)
+            psi = psi + kr * ca.sin(w)
             lat = cs[i] * y - sn[i] * x + off[i]
-            cost = cost + weights.output**2 * lat**2 + weights.heading**2 * (psi - target[i])**2
+            cost = cost + weights.output**2 * lat**2 \
+                + weights.heading**2 * (psi + hbias - target[i])**2
             cost = cost + weights.input**2 * u**2
         rate = ca.vertcat(moves[0] - u_prev, moves[1:] - moves[:-1])
         cost = cost + weights.input_rate**2 * ca.sumsqr(rate)
@@ -278,22 +330,25 @@ class IpoptNLP:
         self._bounds = (np.full(m, -limits.beta_max), np.full(m, limits.beta_max),
                         np.full(m, -limits.dbeta_max), np.full(m, limits.dbeta_max))
 
-    def parameters(self, measured: FloatArray, window: Window, u_prev: float) -> FloatArray:
-        """The parameter vector (2 + 4p,) of one step."""
+    def parameters(self, measured: FloatArray, window: Window, u_prev: float,
+                   slip_bias: float = 0.0, heading_bias: float = 0.0) -> FloatArray:
+        """The parameter vector (4 + 4p,) of one step (biases in rad)."""
         off, sn, cs = normal_offset(window, measured)
         psi0 = float(measured[2])
-        return np.concatenate([[psi0, u_prev], sn, cs, off,
+        return np.concatenate([[psi0, u_prev, slip_bias, heading_bias], sn, cs, off,
                                unwrap_near(window.headings, psi0)])
 
     def cost(self, moves: FloatArray, params: FloatArray) -> float:
         """The CasADi expression of the NLP cost at ``moves`` (m,)."""
         return float(self._cost(moves, params))
 
-    def solve(self, start: FloatArray, measured: FloatArray, window: Window,
-              u_prev: float) -> tuple[QPSolution, int, float]:
-        """Solve from ``start`` (m,); returns the solution, 0 SQP iterations and NaN (the
-        step norm is an SQP quantity; IPOPT's iterations go in ``iterations``)."""
-        params = self.parameters(measured, window, u_prev)
+    def solve(self, start: FloatArray, measured: FloatArray, window: Window, u_prev: float,
+              slip_bias: float = 0.0, heading_bias: float = 0.0,
+              ) -> tuple[QPSolution, int, float]:
+        """Solve from ``start`` (m,) with the estimated biases (rad); returns the solution,
+        0 SQP iterations and NaN (the step norm is an SQP quantity; IPOPT's iterations go in
+        ``iterations``)."""
+        params = self.parameters(measured, window, u_prev, slip_bias, heading_bias)
         lbx, ubx, lbg, ubg = self._bounds
         x0 = np.clip(start, lbx, ubx)
         try:
@@ -370,7 +425,8 @@ class NonlinearMPC(HorizonController):
         start = time.perf_counter()
         assert self.method is not None
         solution, sqp_iters, norm = self.method.solve(self.initial_moves(), measured, window,
-                                                      self.u_prev)
+                                                      self.u_prev, self.slip_bias,
+                                                      self.heading_bias)
         beta, status = self._accept(solution)
         elapsed = time.perf_counter() - start
         return StepResult(beta, status, solution.iterations, elapsed,
