@@ -95,7 +95,8 @@ class Residuals:
             free = np.zeros((p, n))
             free[:, p:2 * p] = hz.lower * (kr * hs)
             parts += [jac.reshape(p * m, n), free]
-        self._lin_map = np.ascontiguousarray(np.vstack(parts))
+        # one product with x gives the angles [hh; hh - pi/2] (2p) and those linear parts
+        self._lin_map = np.ascontiguousarray(np.vstack([self._hh_map, *parts]))
         self._n_right = p * (m + 1)
         # rot = [[cos th, sin th], [-sin th, cos th]] (2p, 2) from one cosine
         self._th_index = np.concatenate([np.repeat(rows, 2), np.repeat(rows, 2)])
@@ -120,7 +121,7 @@ class Residuals:
         self._rot = rot
         rel = measured[:2] - window.points  # (p, 2)
         rel *= rot[p:]  # n_k . (s - q_k) = -sin th dx + cos th dy
-        off = rel.sum(axis=1)
+        off = np.add(rel[:, 0], rel[:, 1])
         off *= self._lat_scale
         self._off = off
         if self._head_scale > 0:
@@ -136,10 +137,11 @@ class Residuals:
         p, m, x = self.p, self.m, self._x
         x[2 * p:2 * p + m] = moves
         np.cos(np.dot(self._w_map, x[2 * p:]), out=x[:2 * p])  # cos w, sin w
-        trig = np.cos(np.dot(self._hh_map, x))  # cos hh, sin hh
+        lin = np.dot(self._lin_map, x)
+        trig = np.cos(lin[:2 * p])  # cos hh, sin hh
         both = np.dot(self._rot, trig.reshape(2, p))  # cos, sin of (hh_i - th_k)
         both *= self._mask
-        lin = np.dot(self._lin_map, x)
+        lin = lin[2 * p:]
         big = np.dot(both, lin[:self._n_right].reshape(p, m + 1), out=self._big)
         lat = big[:p]
         free = big[p:, 0] + self._off  # the scaled lateral errors at ``moves``
