@@ -445,7 +445,7 @@ def reproduce(
 ) -> None:
     """Run every experiments/paper/*.yaml, then write results/report/."""
     from rmpc_cli.executors import Executor, check_workers, default_workers
-    from rmpc_cli.reproduce import paper_specs, plan_all
+    from rmpc_cli.reproduce import paper_specs, plan_all, plan_estimation
     from rmpc_cli.reproduce import reproduce as run_all
 
     try:
@@ -453,11 +453,13 @@ def reproduce(
             n_workers = check_workers(default_workers() if workers is None else workers)
             # every spec checked before a worker or a progress bar starts
             planned = plan_all(paper_specs(Path.cwd()), out_dir, quick, allow_dir or ())
+            estimation = plan_estimation(Path.cwd(), out_dir, quick, allow_dir or ())
             executor = Executor(n_workers, preload=("rmpc_cli.plots",))
             # The executor first: it forks its workers before the progress bar's thread runs.
             with executor, SweepProgress("reproduce") as progress:
                 plans, report = run_all(Path.cwd(), out_dir, executor, quick=quick,
-                                        on_progress=progress, plans=planned)
+                                        on_progress=progress, plans=planned,
+                                        estimation=estimation)
             out.print(f"report: {report / 'REPORT.md'}")
             failed = [r for pl in plans for r in pl.rows if r["status"] == "error"]
             if failed:

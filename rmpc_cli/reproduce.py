@@ -17,7 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from rmpc_cli import future_work
+from rmpc_cli import estimation_findings, future_work
 from rmpc_cli.executors import Executor
 from rmpc_cli.findings import (
     LANE_MARGIN_M,
@@ -54,6 +54,8 @@ from rmpc_cli.sweep import (
 PAPER_DIR = Path("experiments") / "paper"
 REPORT_DIR = "report"
 QUICK_DURATION_S = 5.0
+#: subfolder of PAPER_DIR (and of the packaged data) with the state-estimation experiments
+ESTIMATION_DIR = "estimation"
 
 #: what the paper says of each experiment: its own words (quoted) or the numbers it prints
 FINDINGS: dict[str, str] = {
@@ -101,15 +103,24 @@ class PaperSpec:
     source: str
 
 
-def paper_specs(cwd: Path) -> list[PaperSpec]:
-    """``experiments/paper/*.yaml`` under ``cwd``, else the packaged copies (sorted)."""
-    folder = cwd / PAPER_DIR
+def paper_specs(cwd: Path, sub: str = "") -> list[PaperSpec]:
+    """``experiments/paper/<sub>/*.yaml`` under ``cwd``, else the packaged copies
+    ``rmpc_cli/data/<sub>/*.yaml`` (sorted)."""
+    folder = cwd / PAPER_DIR / sub
     if folder.is_dir():
         return [PaperSpec(read_spec_text(p), p.parent, str(p))
                 for p in sorted(folder.glob("*.yaml"))]
     data = resources.files("rmpc_cli").joinpath("data")
+    data = data.joinpath(sub) if sub else data
     items = sorted((i for i in data.iterdir() if i.name.endswith(".yaml")), key=lambda i: i.name)
     return [PaperSpec(i.read_text("utf-8"), cwd, f"(packaged {i.name})") for i in items]
+
+
+def plan_estimation(cwd: Path, out_root: Path, quick: bool,
+                    allowed: Sequence[Path] = ()) -> list[Plan]:
+    """Validate and expand the state-estimation experiments of REPORT.md
+    (``experiments/paper/estimation/*.yaml``; run without figures)."""
+    return plan_all(paper_specs(cwd, ESTIMATION_DIR), out_root, quick, allowed)
 
 
 def plan_all(specs: Sequence[PaperSpec], out_root: Path, quick: bool,
@@ -249,8 +260,10 @@ def lane_lines(runs: Sequence[tuple[Path, Run]]) -> list[str]:
     return [*lines, ""]
 
 
-def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
-    """Write ``out_root/report/``: table2.{csv,md,tex}, figures/ and REPORT.md."""
+def write_report(plans: Sequence[Plan], out_root: Path, quick: bool,
+                 estimation: Sequence[Plan] = ()) -> Path:
+    """Write ``out_root/report/``: table2.{csv,md,tex}, figures/ and REPORT.md (with a
+    "State estimation" section from the runs of ``estimation``)."""
     report = out_root / REPORT_DIR
     figures = report / FIGURES_DIR
     if figures.exists():
@@ -289,27 +302,36 @@ def write_report(plans: Sequence[Plan], out_root: Path, quick: bool) -> Path:
         for caption, path in shown:
             lines += [f"![{caption}]({path.relative_to(report).as_posix()})", ""]
     lines += future_work.report_section(by_name)
+    lines += estimation_findings.report_section(
+        [estimation_findings.read_runs(p.folder for p in pl.points) for pl in estimation])
     atomic_write_text(report / "REPORT.md", "\n".join(lines))
     return report
 
 
 def reproduce(cwd: Path, out_root: Path, executor: Executor, *, quick: bool = False,
               on_progress: ProgressFn | None = None, allowed: Sequence[Path] = (),
-              plans: list[Plan] | None = None) -> tuple[list[Plan], Path]:
-    """Run every paper experiment (sweeps as sweeps) and write the report (``plans``: the
-    experiments already planned by :func:`plan_all`)."""
+              plans: list[Plan] | None = None, estimation: list[Plan] | None = None
+              ) -> tuple[list[Plan], Path]:
+    """Run every paper experiment (sweeps as sweeps) and write the report (``plans``,
+    ``estimation``: the experiments already planned by :func:`plan_all` and
+    :func:`plan_estimation`)."""
     from rmpc_cli.robustness import add_to_reproduction
     from rmpc_cli.study import small_study_plans
 
     if plans is None:
         plans = plan_all(paper_specs(cwd), out_root, quick, allowed)
+    if estimation is None:
+        estimation = plan_estimation(cwd, out_root, quick, allowed)
     small = small_study_plans(cwd, out_root, quick, QUICK_DURATION_S)
     execute_plans(plans, out_root, executor, plots=True, on_progress=on_progress)
+    execute_plans(estimation, out_root, executor, plots=False, on_progress=on_progress)
+    for pl in estimation:
+        write_summary(pl, out_root)
     execute_plans(small, out_root, executor, plots=False, on_progress=on_progress)
     for pl in plans:
         if pl.is_sweep:
             write_summary(pl, out_root)
             sweep_figures(pl, out_root)
-    report = write_report(plans, out_root, quick)
+    report = write_report(plans, out_root, quick, estimation)
     add_to_reproduction(report, [write_summary(pl, out_root).parent for pl in small])
-    return [*plans, *small], report
+    return [*plans, *estimation, *small], report
