@@ -443,7 +443,7 @@ def reproduce(
     allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
 ) -> None:
-    """Run every experiments/paper/*.yaml, then write results/report/."""
+    """Run every experiments/paper/*.yaml (and estimation/*.yaml), then write results/report/."""
     from rmpc_cli.executors import Executor, check_workers, default_workers
     from rmpc_cli.reproduce import paper_specs, plan_all, plan_estimation
     from rmpc_cli.reproduce import reproduce as run_all
