@@ -280,7 +280,8 @@ def test_more_bad_estimation_input_is_one_line_exit_2(tmp_path: Path, extra: str
 @pytest.mark.parametrize(("extra", "key"), [
     ("estimator: {type: kalmann}\n", "estimator.type"),
     ("estimator: {type: kalman, measurement_std: {y: -0.1}}\n", "estimator.measurement_std.y"),
-    ("estimator: {type: kalman, disturbance_model: input}\n", "estimator.disturbance_model"),
+    # a disturbance model needs the filter
+    ("estimator: {type: none, disturbance_model: input}\n", "estimator.disturbance_model"),
     ("estimater: {type: kalman}\n", "estimater"),
 ])
 def test_bad_estimation_spec_in_reproduce_is_one_line_exit_2(
@@ -288,9 +289,8 @@ def test_bad_estimation_spec_in_reproduce_is_one_line_exit_2(
     paper = tmp_path / "experiments" / "paper"
     (paper / "estimation").mkdir(parents=True)
     (paper / "a_single.yaml").write_text(SINGLE, encoding="utf-8")
-    model = "nmpc" if "disturbance_model" in extra else "position"
     bad = paper / "estimation" / "bad.yaml"
-    bad.write_text(BASE.replace("position", model) + extra, encoding="utf-8")
+    bad.write_text(BASE + extra, encoding="utf-8")
     monkeypatch.chdir(tmp_path)
     res = runner.invoke(app, ["reproduce", "--quick", "--workers", "1"])
     assert res.exit_code == 2, res.output
