@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import importlib
 import io
+import itertools
 import math
 import multiprocessing
 import os
@@ -106,6 +107,20 @@ MAX_WORKERS_PER_CORE = 4
 WATCHDOG_PERIOD_S = 0.5
 #: ``prctl`` option: the signal the kernel sends a process when its parent dies (Linux)
 _PR_SET_PDEATHSIG = 1
+
+
+#: tasks submitted ahead per worker (:func:`in_flight`)
+IN_FLIGHT_PER_WORKER = 4
+
+
+def in_flight(workers: int) -> int:
+    """Most tasks submitted and not yet collected: :data:`IN_FLIGHT_PER_WORKER` per worker.
+
+    Enough that no worker waits for the parent between two tasks, few enough that the
+    parent's memory does not grow with the number of runs (each submitted task holds its
+    spec and, once done, its result until it is collected).
+    """
+    return IN_FLIGHT_PER_WORKER * max(1, workers)
 
 
 def max_workers() -> int:
@@ -325,26 +340,52 @@ class Executor:
         pool = self._pool
         if pool is None:
             pool = self._start_pool(min(self.workers, len(tasks)))
-        pending: dict[Future[TaskResult], int] = {
-            pool.submit(compute, task): task.index for task in tasks}
-        while pending:
+        queue = iter(tasks)
+        ahead = in_flight(self.workers)
+        pending: dict[Future[TaskResult], int] = {}
+        while True:
+            for task in itertools.islice(queue, ahead - len(pending)):
+                pending[pool.submit(compute, task)] = task.index
+            if not pending:
+                return
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 index = pending.pop(future)
                 try:
-                    yield future.result()
+                    result = future.result()
                 except Exception as exc:  # e.g. a worker process died
-                    yield TaskResult(index, error=f"worker failed: {type(exc).__name__}: {exc}")
+                    result = TaskResult(index, error=f"worker failed: {type(exc).__name__}: {exc}")
+                del future
+                yield result
+                del result
 
     def _run_dask(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
         from distributed import as_completed
 
-        futures = [self._client.submit(compute, task, pure=False) for task in tasks]
-        self._futures = futures
-        index = {future.key: task.index for future, task in zip(futures, tasks, strict=True)}
-        for future in as_completed(futures):
+        queue = iter(tasks)
+        threads = sum(self._client.nthreads().values()) or 1
+        ahead = in_flight(threads)
+        index: dict[str, int] = {}
+        finished = as_completed()
+
+        def submit(count: int) -> None:
+            for task in itertools.islice(queue, count):
+                future = self._client.submit(compute, task, pure=False)
+                index[future.key] = task.index
+                self._futures.append(future)
+                finished.add(future)
+
+        submit(ahead)
+        for future in finished:
+            self._futures.remove(future)
             try:
-                yield future.result()
+                result = future.result()
             except Exception as exc:
-                yield TaskResult(index[future.key],
-                                 error=f"worker failed: {type(exc).__name__}: {exc}")
+                result = TaskResult(index[future.key],
+                                    error=f"worker failed: {type(exc).__name__}: {exc}")
+            del index[future.key]
+            future.release()
+            del future
+            submit(1)
+            yield result
+            del result

@@ -114,6 +114,34 @@ def _locator(path: Path, lines: Lines, label: str) -> Locator:
     return Locator(str(path), spec_lines)
 
 
+#: keys of a controller preset that set a block of the spec beside ``controller``
+PRESET_BLOCKS = ("estimator",)
+
+
+def _flatten(prefix: str, value: Any) -> list[tuple[str, Any]]:
+    """``(dotted key, leaf value)`` for every leaf of a nested mapping under ``prefix``."""
+    if isinstance(value, dict) and value:
+        return [item for k, v in value.items() for item in _flatten(f"{prefix}.{k}", v)]
+    return [(prefix, value)]
+
+
+def _preset(path: Path, lines: Lines, label: str, settings: dict[str, Any]) -> Preset:
+    """The preset of ``study.controllers.<label>``: its ``controller`` keys, and the blocks of
+    :data:`PRESET_BLOCKS` (``estimator: {type: kalman}`` sets ``estimator.type``), key by key
+    so that the shared ``spec:`` keeps its other settings."""
+    own = {k: v for k, v in settings.items() if k not in PRESET_BLOCKS}
+    extra: list[tuple[str, Any]] = []
+    for key in PRESET_BLOCKS:
+        if key not in settings:
+            continue
+        if not isinstance(settings[key], dict):
+            loc = ("study", "controllers", label, key)
+            raise SpecError(f"{_place(path, lines, loc)}: {'.'.join(loc)}: must be a mapping "
+                            f"(the {key} block of every run of this controller)")
+        extra.extend(_flatten(key, settings[key]))
+    return Preset(label, tuple(own.items()), tuple(extra))
+
+
 def plan_study(path: Path, out_root: Path, seeds: int | None = None,
                duration_cap: float | None = None) -> list[Plan]:
     """One plan per reference of the study file at ``path`` (every point validated).
@@ -123,7 +151,7 @@ def plan_study(path: Path, out_root: Path, seeds: int | None = None,
     """
     block, spec, lines = _block(path)
     n_seeds = seeds if seeds is not None else block.seeds
-    controllers = [Preset(label, tuple(settings.items()))
+    controllers = [_preset(path, lines, label, settings)
                    for label, settings in block.controllers.items()]
     params = [SweepParam(CONTROLLER_PARAM, CONTROLLER_PARAM, controllers),
               *(SweepParam(k, dotted_key(k), list(v), _place(path, lines, ("study", "factors", k)))

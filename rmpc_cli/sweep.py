@@ -156,6 +156,9 @@ class Preset:
 
     label: str
     settings: tuple[tuple[str, Any], ...]
+    #: settings at full dotted keys of the spec, outside ``K`` (e.g. a controller preset's
+    #: ``estimator``): ``(("estimator", {"type": "kalman"}),)``
+    extra: tuple[tuple[str, Any], ...] = ()
 
     def __str__(self) -> str:
         return self.label
@@ -308,6 +311,8 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
             if isinstance(value, Preset):
                 for sub, setting in value.settings:
                     point_data = set_dotted(point_data, f"{key}.{sub}", setting)
+                for dotted, setting in value.extra:
+                    point_data = set_dotted(point_data, dotted, setting)
             else:
                 point_data = set_dotted(point_data, key, value)
         tag = one_line(point_label(labels), 2 * MAX_ECHO_CHARS) if labels else ""

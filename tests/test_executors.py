@@ -27,6 +27,7 @@ from rmpc_cli.executors import (
     Task,
     check_workers,
     fork_is_safe,
+    in_flight,
     max_workers,
     pool_context,
 )
@@ -242,6 +243,40 @@ def test_results_are_bit_identical_in_process_and_forked() -> None:
     assert out["forked"] == out["serial"]
     with Executor(1) as ex:  # and this process computes the same
         assert fingerprint(ex.run(_tasks())) == out["serial"]
+
+
+def test_pool_submission_is_bounded_and_results_stay_bit_identical(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """At most ``in_flight(workers)`` tasks are submitted and not yet collected, and a grid
+    several times that size gives every result, the same as in process."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from rmpc_cli import executors
+
+    many = [Task(i, task_data(alpha=0.5 + 0.1 * i, duration=1.0, noise=0.05 * (i % 3)), ".")
+            for i in range(5 * in_flight(2))]
+    with Executor(1) as ex:
+        serial = fingerprint(ex.run(many))
+    submitted: list[int] = []
+    real_submit = ProcessPoolExecutor.submit
+
+    def counting(pool: ProcessPoolExecutor, fn: Any, /, *args: Any, **kwargs: Any) -> Any:
+        if fn is executors.compute:
+            submitted.append(args[0].index)
+        return real_submit(pool, fn, *args, **kwargs)
+
+    monkeypatch.setattr(ProcessPoolExecutor, "submit", counting)
+    ahead: list[int] = []
+    collected = []
+    with Executor(2) as ex:
+        for result in ex.run(many):
+            ahead.append(len(submitted) - len(collected))
+            collected.append(result)
+    assert max(ahead) <= in_flight(2) < len(many)
+    assert max(ahead) > 2, "the workers should have work queued ahead"
+    assert sorted(submitted) == list(range(len(many)))
+    assert submitted == sorted(submitted), "tasks are submitted in grid order"
+    assert fingerprint(iter(collected)) == serial
 
 
 # --------------------------------------------------------------------------- Ctrl-C

@@ -473,7 +473,7 @@ def test_the_shipped_studies_validate(tmp_path: Path) -> None:
 
     plans = plan_studies([REPO / "experiments" / "robustness"], tmp_path, seeds=1)
     assert sorted(pl.name for pl in plans) == sorted(
-        f"robust_{f}_{r}" for f in ("lr_scale", "noise", "speed_scale") for r in ("dlc", "track"))
+        f"robust_{f}_{r}" for f in ("lr_scale", "noise", "slip_offset", "speed_scale") for r in ("dlc", "track"))
     assert not (tmp_path / "robust_noise_dlc").exists()
 
 

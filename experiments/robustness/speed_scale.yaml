@@ -1,5 +1,6 @@
 # Robustness study, one factor: plant speed mismatch (plant V = speed * speed_scale) under the paper's noise 0.05 m.
-# Every controller x every level x 20 seeds, on the ISO 3888-1 double lane change and the track.
+# Every controller, with and without the estimator, x every level x 20 seeds, on the
+# ISO 3888-1 double lane change and the track.
 # Run it alone:  rmpc study experiments/robustness/speed_scale.yaml --workers 2
 # (docs/robustness.md explains the layout and what is reported).
 study:
@@ -10,13 +11,19 @@ study:
     weight_tuning: {model: weight_tuning, alpha: 2.8}
     position: {model: position}
     velocity: {model: velocity}
-    # nmpc: {model: nmpc}            # ADD once nmpc lands (issue 11)
+    nmpc: {model: nmpc}              # SQP, its default solver
+    # +kf: the same controller behind a Kalman filter with an input (slip-angle) disturbance
+    # model, MATLAB MPC's default integrator kind that makes it offset-free (docs/robustness.md)
+    baseline+kf: {model: baseline, estimator: {type: kalman, disturbance_model: input}}
+    weight_tuning+kf: {model: weight_tuning, alpha: 2.8, estimator: {type: kalman, disturbance_model: input}}
+    position+kf: {model: position, estimator: {type: kalman, disturbance_model: input}}
+    velocity+kf: {model: velocity, estimator: {type: kalman, disturbance_model: input}}
+    nmpc+kf: {model: nmpc, estimator: {type: kalman}}   # nmpc takes no disturbance model yet
   references:
     dlc: {shape: double_lane_change}
     track: {shape: track}
   factors:
     plant.speed_scale: [0.9, 1.0, 1.1]
-    # estimator.type: [none, kalman] # ADD once the estimator lands (issue 10): with/without
 spec:                                # what every run starts from (the paper's revised settings)
   controller: {ts: 0.05, horizon: 20, control_horizon: 5}
   disturbance: {output_noise_std: 0.05}
