@@ -278,12 +278,111 @@ def headline(studies: Sequence[Study]) -> list[str]:
     return lines
 
 
+#: a controller labelled ``X+Y`` is controller ``X`` with ``Y`` added (``position+kf``)
+VARIANT_MARK = "+"
+
+
+def _compare(a: Cell, b: Cell) -> str | None:
+    """``lower``/``higher`` when ``a``'s SSD interval lies wholly below/above ``b``'s,
+    ``overlap`` when they overlap, None when either cell has no interval or runs not ok."""
+    ia, ib = a.interval, b.interval
+    if ia is None or ib is None or a.n_ok < a.n or b.n_ok < b.n:
+        return None
+    if _overlap(ia, ib):
+        return "overlap"
+    return "lower" if ia[1] < ib[0] else "higher"
+
+
+def variant_lines(studies: Sequence[Study]) -> list[str]:
+    """One line per variant ``X+Y`` of a controller ``X`` in the same studies (e.g. with and
+    without the estimator): in how many conditions its SSD interval lies below ``X``'s,
+    overlaps it or lies above, with the largest change each way."""
+    lines = []
+    controllers = list(dict.fromkeys(k for st in studies for k in st.controllers))
+    for variant in controllers:
+        base = variant.split(VARIANT_MARK, 1)[0]
+        if VARIANT_MARK not in variant or base not in controllers:
+            continue
+        seen: dict[str, list[tuple[float, str, Cell, Cell]]] = {
+            "lower": [], "overlap": [], "higher": []}
+        skipped = 0
+        for st in studies:
+            for cond in st.conditions:
+                a, b = st.cell(cond, variant), st.cell(cond, base)
+                if a is None or b is None:
+                    continue
+                verdict = _compare(a, b)
+                if verdict is None or a.mean is None or b.mean is None:
+                    skipped += 1
+                    continue
+                ratio = a.mean / b.mean if b.mean > 0 else math.inf
+                seen[verdict].append((ratio, f"{st.name} {cond}", a, b))
+        total = sum(map(len, seen.values()))
+        if not total and not skipped:
+            continue
+        text = (f"- **{variant}** against **{base}**: SSD lower (intervals apart) in "
+                f"{len(seen['lower'])} of {total} conditions, not separable in "
+                f"{len(seen['overlap'])}, higher in {len(seen['higher'])}")
+        if skipped:
+            text += f" ({skipped} not compared: runs not ok)"
+        if seen["lower"]:
+            ratio, where, a, b = min(seen["lower"], key=lambda t: t[0])
+            text += (f"; largest drop at {where}: {_with_interval(a)} against "
+                     f"{_with_interval(b)} m^2")
+        if seen["higher"]:
+            ratio, where, a, b = max(seen["higher"], key=lambda t: t[0])
+            text += (f"; largest rise at {where}: {_with_interval(a)} against "
+                     f"{_with_interval(b)} m^2")
+        lines.append(text + ".")
+    return lines
+
+
+def _level(condition: str) -> str:
+    """A one-factor condition's value (``noise=0.05`` -> ``0.05``), else the condition."""
+    _key, eq, value = condition.partition("=")
+    return value if eq and "=" not in value and ", " not in value else condition
+
+
+def sensitivity_text(study: Study) -> str | None:
+    """Which controllers the study's factor moves: per controller, its lowest and highest
+    mean SSD over the conditions, *robust* when those two intervals overlap."""
+    if len(study.conditions) < 2:
+        return None
+    robust, moved = [], []
+    for controller in study.controllers:
+        cells = [c for c in (study.cell(k, controller) for k in study.conditions)
+                 if c is not None and c.mean is not None]
+        if len(cells) < 2:
+            continue
+        lo = min(cells, key=lambda c: c.mean or 0.0)
+        hi = max(cells, key=lambda c: c.mean or 0.0)
+        if lo.interval is not None and hi.interval is not None and _overlap(
+                lo.interval, hi.interval):
+            robust.append(controller)
+        else:
+            moved.append(f"{controller} {_with_interval(lo)} ({_level(lo.condition)}) to "
+                         f"{_with_interval(hi)} ({_level(hi.condition)})")
+    parts = []
+    if robust:
+        parts.append("SSD not separable across the levels (robust to this factor): "
+                     + ", ".join(robust))
+    if moved:
+        parts.append("SSD moved by the factor (lowest to highest mean): " + "; ".join(moved))
+    return "; ".join(parts) if parts else None
+
+
 def findings_markdown(studies: Sequence[Study]) -> str:
     """The findings, one bullet per study and condition, generated from the aggregates."""
     lines = ["SSD is the mean over seeds with its 95% Student-t interval [low, high], in m^2;"
              " a controller is ranked only if every one of its runs ended ok.", "",
              "Per controller, over every study and condition:", "", *headline(studies), "",
              "Per study and condition:", ""]
+    variants = variant_lines(studies)
+    if variants:
+        at = lines.index("Per study and condition:")
+        lines[at:at] = ["Each variant against its controller, over every study and condition"
+                        " (an interval wholly below the other's counts as lower):", "",
+                        *variants, ""]
     for study in studies:
         lines.append(f"- **{study.name}** ({study.seeds} seeds per point):")
         for v in verdicts(study):
@@ -291,6 +390,9 @@ def findings_markdown(studies: Sequence[Study]) -> str:
         lane = _lane_text(study)
         if lane is not None:
             lines.append(f"  - {lane}.")
+        moved = sensitivity_text(study)
+        if moved is not None:
+            lines.append(f"  - {moved}.")
     return "\n".join(lines) + "\n"
 
 

@@ -436,6 +436,32 @@ def test_best_controller_claims_no_ranking_where_intervals_overlap() -> None:
     assert by["c1", "d"]["rank"] == ""
 
 
+def test_variants_and_factor_sensitivity_are_computed_from_the_intervals() -> None:
+    s = _study([rb.Cell("p", "x=1", 20, 20, 1.0, 1.0, 0.1),       # [0.9, 1.1]
+                rb.Cell("p+kf", "x=1", 20, 20, 1.0, 0.5, 0.1),    # [0.4, 0.6]: lower
+                rb.Cell("q", "x=1", 20, 20, 1.0, 2.0, 0.1),
+                rb.Cell("p", "x=2", 20, 20, 1.0, 1.05, 0.1),      # overlaps p at x=1: robust
+                rb.Cell("p+kf", "x=2", 20, 20, 1.0, 1.0, 0.2),    # [0.8, 1.2]: overlaps p
+                rb.Cell("q", "x=2", 20, 20, 1.0, 4.0, 0.1),       # apart from q at x=1
+                rb.Cell("p", "x=3", 20, 20, 1.0, 1.0, 0.1),
+                rb.Cell("p+kf", "x=3", 20, 20, 1.0, 3.0, 0.1),    # higher
+                rb.Cell("q", "x=3", 20, 10, 1.0, 2.0, 0.1)])      # runs not ok
+    lines = rb.variant_lines([s])
+    assert len(lines) == 1, "q has no variant, and p is no variant"
+    assert lines[0].startswith("- **p+kf** against **p**: SSD lower (intervals apart) in 1 of 3"
+                               " conditions, not separable in 1, higher in 1;")
+    assert "largest drop at s x=1: 0.5 [0.4, 0.6] against 1 [0.9, 1.1] m^2" in lines[0]
+    assert "largest rise at s x=3: 3 [2.9, 3.1] against 1 [0.9, 1.1] m^2" in lines[0]
+    text = rb.sensitivity_text(s)
+    assert text is not None
+    assert text.startswith("SSD not separable across the levels (robust to this factor): p;")
+    assert "q 2 [1.9, 2.1] (1) to 4 [3.9, 4.1] (2)" in text
+    assert "p+kf 0.5 [0.4, 0.6] (1) to 3 [2.9, 3.1] (3)" in text
+    findings = rb.findings_markdown([s])
+    assert lines[0] in findings
+    assert text in findings
+
+
 def test_readme_findings_are_replaced_between_the_markers(tmp_path: Path) -> None:
     readme = tmp_path / "README.md"
     readme.write_text(f"intro\n{rb.README_START}\nold\n{rb.README_END}\nrest\n",
@@ -473,8 +499,70 @@ def test_the_shipped_studies_validate(tmp_path: Path) -> None:
 
     plans = plan_studies([REPO / "experiments" / "robustness"], tmp_path, seeds=1)
     assert sorted(pl.name for pl in plans) == sorted(
-        f"robust_{f}_{r}" for f in ("lr_scale", "noise", "slip_offset", "speed_scale") for r in ("dlc", "track"))
+        f"robust_{f}_{r}" for f in ("lr_scale", "noise", "slip_offset", "speed_scale")
+        for r in ("dlc", "track"))
     assert not (tmp_path / "robust_noise_dlc").exists()
+
+
+SHIPPED = sorted((REPO / "experiments" / "robustness").glob("*.yaml"))
+CONTROLLERS = ("baseline", "weight_tuning", "position", "velocity", "nmpc")
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_study_has_every_controller_with_and_without_the_filter(
+        path: Path) -> None:
+    from rmpc_cli.spec import DISTURBANCE_MODELS
+    from rmpc_cli.study import _block
+
+    block, _, _ = _block(path)
+    assert block.seeds >= 20
+    assert sorted(block.references.values(), key=str) == [
+        {"shape": "double_lane_change"}, {"shape": "track"}]
+    assert list(block.controllers) == [*CONTROLLERS, *(f"{c}+kf" for c in CONTROLLERS)]
+    for name in CONTROLLERS:
+        plain, kf = block.controllers[name], dict(block.controllers[f"{name}+kf"])
+        assert plain["model"] == name
+        assert "estimator" not in plain
+        estimator = kf.pop("estimator")
+        assert kf == plain, "a +kf preset is its controller plus the estimator"
+        # the input (slip-bias) model wherever the controller takes it
+        expected = "input" if "input" in DISTURBANCE_MODELS[name] else "none"
+        assert estimator.get("disturbance_model", "none") == expected
+        assert estimator["type"] == "kalman"
+
+
+def test_required_levels_are_in_the_shipped_studies() -> None:
+    from rmpc_cli.study import _block
+
+    factors = {k: v for p in SHIPPED for k, v in _block(p)[0].factors.items()}
+    assert factors == {"noise": [0.0, 0.02, 0.05, 0.1], "plant.lr_scale": [0.8, 1.0, 1.2],
+                       "plant.speed_scale": [0.9, 1.0, 1.1],
+                       "disturbance.slip_offset": [0.0, 0.01]}
+
+
+def test_a_tiny_slip_offset_study_runs_and_the_filter_removes_the_offset(
+        tmp_path: Path) -> None:
+    """The shipped slip-offset study, 1 seed, 3 s runs on the dlc only: every preset runs, its
+    runs carry the preset's estimator and the slip offset, and under the offset ``+kf``
+    (input disturbance model) tracks better than the plain controller."""
+    from rmpc_cli.executors import Executor
+    from rmpc_cli.study import plan_study
+
+    path = REPO / "experiments" / "robustness" / "slip_offset.yaml"
+    plans = plan_study(path, tmp_path, seeds=1, duration_cap=3.0)
+    dlc = next(pl for pl in plans if pl.name == "robust_slip_offset_dlc")
+    with Executor(1) as ex:
+        execute_plans([dlc], tmp_path, ex, plots=False, keep_rows=False)
+    rows = read_csv(write_summary(dlc, tmp_path))
+    assert len(rows) == 10 * 2
+    assert all(r["status"] == "ok" for r in rows)
+    by = {(r["controller"], r["disturbance.slip_offset"]): r for r in rows}
+    spec = (tmp_path / "robust_slip_offset_dlc" / by["position+kf", "0.01"]["run_id"]
+            / "spec.yaml").read_text(encoding="utf-8")
+    assert "disturbance_model: input" in spec
+    assert "slip_offset: 0.01" in spec
+    for name in ("baseline", "position", "velocity"):
+        assert float(by[f"{name}+kf", "0.01"]["ssd_m2"]) < float(by[name, "0.01"]["ssd_m2"])
 
 
 def test_a_large_sweep_streams_without_a_table(step_spec: Path, tmp_path: Path,
