@@ -190,16 +190,17 @@ def plan_studies(paths: Sequence[Path], out_root: Path, seeds: int | None = None
     return plans
 
 
-#: the small study ``rmpc reproduce`` runs (its seeds cut to SMALL_SEEDS)
-SMALL_STUDY = Path("experiments") / "robustness" / "noise.yaml"
+#: the small study ``rmpc reproduce`` runs (its seeds cut to SMALL_SEEDS): the slip offset,
+#: where every controller, nmpc and the estimator's effect show in 120 runs
+SMALL_STUDY = Path("experiments") / "robustness" / "slip_offset.yaml"
 SMALL_SEEDS = 3
 QUICK_SEEDS = 2
 
 
 def small_study_plans(cwd: Path, out_root: Path, quick: bool = False,
                       quick_duration: float = 5.0) -> list[Plan]:
-    """The small robustness study of ``rmpc reproduce``: the noise study with a few seeds,
-    from ``experiments/robustness/noise.yaml`` under ``cwd`` or else the packaged copy
+    """The small robustness study of ``rmpc reproduce``: :data:`SMALL_STUDY` with a few
+    seeds, from under ``cwd`` or else the packaged copy
     (``quick``: fewer seeds, durations capped at ``quick_duration`` s)."""
     seeds = QUICK_SEEDS if quick else SMALL_SEEDS
     cap = quick_duration if quick else None
@@ -208,6 +209,6 @@ def small_study_plans(cwd: Path, out_root: Path, quick: bool = False,
         return plan_study(path, out_root, seeds, cap)
     from importlib import resources
 
-    packaged = resources.files("rmpc_cli").joinpath("data", "robustness", "noise.yaml")
+    packaged = resources.files("rmpc_cli").joinpath("data", "robustness", SMALL_STUDY.name)
     with resources.as_file(packaged) as copy:
         return plan_study(copy, out_root, seeds, cap)

@@ -487,11 +487,15 @@ def test_report_robustness_on_a_plain_seed_sweep(step_spec: Path, tmp_path: Path
     assert empty.exit_code == 2
 
 
-def test_packaged_small_study_is_the_repositorys_noise_study() -> None:
-    packaged = REPO / "rmpc_cli" / "data" / "robustness" / "noise.yaml"
-    source = REPO / "experiments" / "robustness" / "noise.yaml"
-    assert packaged.read_text() == source.read_text(), (
-        "cp experiments/robustness/noise.yaml rmpc_cli/data/robustness/")
+def test_packaged_small_study_is_the_repositorys_copy() -> None:
+    from rmpc_cli.study import SMALL_STUDY
+
+    packaged = sorted((REPO / "rmpc_cli" / "data" / "robustness").glob("*.yaml"))
+    assert [p.name for p in packaged] == [SMALL_STUDY.name]
+    for path in packaged:
+        source = REPO / "experiments" / "robustness" / path.name
+        assert path.read_text() == source.read_text(), (
+            f"cp experiments/robustness/{path.name} rmpc_cli/data/robustness/")
 
 
 def test_the_shipped_studies_validate(tmp_path: Path) -> None:

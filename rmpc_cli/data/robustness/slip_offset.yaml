@@ -1,10 +1,11 @@
-# Robustness study, one factor: measurement noise on y (m), no model mismatch.
+# Robustness study, one factor: a constant bias on the plant's slip angle (rad), the
+# disturbance an offset-free controller rejects, under the paper's noise 0.05 m.
 # Every controller, with and without the estimator, x every level x 20 seeds, on the
 # ISO 3888-1 double lane change and the track.
-# Run it alone:  rmpc study experiments/robustness/noise.yaml --workers 2
+# Run it alone:  rmpc study experiments/robustness/slip_offset.yaml --workers 2
 # (docs/robustness.md explains the layout and what is reported).
 study:
-  name: robust_noise
+  name: robust_slip_offset
   seeds: 20
   controllers:                       # label -> controller settings, one line each
     baseline: {model: baseline}
@@ -23,6 +24,7 @@ study:
     dlc: {shape: double_lane_change}
     track: {shape: track}
   factors:
-    noise: [0.0, 0.02, 0.05, 0.1]      # disturbance.output_noise_std, m
+    disturbance.slip_offset: [0.0, 0.01]   # rad
 spec:                                # what every run starts from (the paper's revised settings)
   controller: {ts: 0.05, horizon: 20, control_horizon: 5}
+  disturbance: {output_noise_std: 0.05}
