@@ -544,6 +544,27 @@ def test_required_levels_are_in_the_shipped_studies() -> None:
                        "disturbance.slip_offset": [0.0, 0.01]}
 
 
+def test_readme_findings_cover_the_shipped_study() -> None:
+    """The README's generated findings come from a run of the current study files: every
+    sweep, every controller preset and every level is in them (regenerate with
+    ``rmpc study experiments/robustness/`` then ``rmpc report robustness results --readme
+    README.md``)."""
+    from rmpc_cli.study import _block
+
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    findings = text.split(rb.README_START, 1)[1].split(rb.README_END, 1)[0]
+    for path in SHIPPED:
+        block = _block(path)[0]
+        for ref in block.references:
+            assert f"- **{block.name}_{ref}** ({block.seeds} seeds per point):" in findings
+        for label in block.controllers:
+            assert f"- **{label}**: best in " in findings
+        for key, values in block.factors.items():
+            for value in values:
+                assert f"{key}={value!r}: best " in findings
+    assert findings.count(" against **") == len(CONTROLLERS), "one line per +kf variant"
+
+
 def test_a_tiny_slip_offset_study_runs_and_the_filter_removes_the_offset(
         tmp_path: Path) -> None:
     """The shipped slip-offset study, 1 seed, 3 s runs on the dlc only: every preset runs, its
