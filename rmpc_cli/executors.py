@@ -4,7 +4,9 @@ Workers only compute: each task gets plain data (a validated, unresolved spec ma
 folder its files are relative to) and returns a :class:`TaskResult` (the run's arrays, its
 metrics and, on request, its figures as PNG bytes). The parent process writes every file, so
 Dask workers need no shared disk, and neither worker identity nor completion order can change
-a result: the simulation is deterministic and results are keyed by task index.
+a result: the simulation is deterministic and results are keyed by task index. Tasks are
+submitted in order, at most :func:`in_flight` ahead of the results collected, so that the
+parent holds a fixed number of them whatever the number of runs.
 
 Local workers start by plain ``fork`` when that is safe (Linux, and this process runs no
 other Python thread): they then inherit every module the parent has imported and start in
@@ -305,7 +307,8 @@ class Executor:
         self._futures = []
 
     def run(self, tasks: Sequence[Task]) -> Iterator[TaskResult]:
-        """Yield one :class:`TaskResult` per task, in completion order."""
+        """Yield one :class:`TaskResult` per task, in completion order (on a pool or Dask,
+        at most :func:`in_flight` tasks are submitted and not yet yielded)."""
         if not tasks:
             return
         if self._client is not None:

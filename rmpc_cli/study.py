@@ -139,7 +139,8 @@ def _preset(path: Path, lines: Lines, label: str, settings: dict[str, Any]) -> P
             raise SpecError(f"{_place(path, lines, loc)}: {'.'.join(loc)}: must be a mapping "
                             f"(the {key} block of every run of this controller)")
         extra.extend(_flatten(key, settings[key]))
-    return Preset(label, tuple(own.items()), tuple(extra))
+    return Preset(label, tuple(own.items()), tuple(extra),
+                  _place(path, lines, ("study", "controllers", label)))
 
 
 def plan_study(path: Path, out_root: Path, seeds: int | None = None,

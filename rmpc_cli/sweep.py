@@ -159,6 +159,8 @@ class Preset:
     #: settings at full dotted keys of the spec, outside ``K`` (e.g. a controller preset's
     #: ``estimator``): ``(("estimator", {"type": "kalman"}),)``
     extra: tuple[tuple[str, Any], ...] = ()
+    #: where the preset is defined (``file:line``; "" for the sweep's own place)
+    origin: str = ""
 
     def __str__(self) -> str:
         return self.label
@@ -307,16 +309,19 @@ def plan(data: dict[str, Any], base_dir: Path, params: Sequence[SweepParam], out
         labels = {p.name: v for p, v in zip(params, combo, strict=True)}
         swept = {p.key: v for p, v in zip(params, combo, strict=True)}
         point_data = data
+        point_places = dict(places)
         for key, value in swept.items():
             if isinstance(value, Preset):
                 for sub, setting in value.settings:
                     point_data = set_dotted(point_data, f"{key}.{sub}", setting)
                 for dotted, setting in value.extra:
                     point_data = set_dotted(point_data, dotted, setting)
+                for dotted in (key, *(d for d, _ in value.extra)):
+                    point_places[dotted] = value.origin or places[key]
             else:
                 point_data = set_dotted(point_data, key, value)
         tag = one_line(point_label(labels), 2 * MAX_ECHO_CHARS) if labels else ""
-        here = Locator(base.source, base.lines, {**base.overrides, **places}, tag)
+        here = Locator(base.source, base.lines, {**base.overrides, **point_places}, tag)
         try:
             spec, resolved = check(point_data, base_dir, here, allowed, references)
             duration = resolved.spec.simulation.duration

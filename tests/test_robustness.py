@@ -362,6 +362,30 @@ def test_a_bad_study_file_exits_2_and_writes_nothing(tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_a_bad_estimator_in_a_preset_is_placed_at_the_presets_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(STUDY.replace(
+        "    position: {model: position}\n",
+        "    position+kf: {model: position, estimator: {type: kalmann}}\n"
+        "    nmpc+kf: {model: nmpc, estimator: {type: kalman, disturbance_model: input}}\n"
+        "    velocity+kf: {model: velocity, estimator: kalman}\n"), encoding="utf-8")
+    at = {text.split(":")[0].strip(): i for i, text in enumerate(bad.read_text().splitlines(), 1)}
+    result = study(str(bad), "--out", str(tmp_path / "out"))
+    assert result.exit_code == 2
+    assert f"bad.yaml:{at['velocity+kf']}: study.controllers.velocity+kf.estimator: must be a" \
+           " mapping" in result.output
+    bad.write_text("\n".join(line for line in bad.read_text().splitlines()
+                             if "velocity+kf" not in line) + "\n", encoding="utf-8")
+    result = study(str(bad), "--out", str(tmp_path / "out"))
+    assert result.exit_code == 2
+    assert f"bad.yaml:{at['position+kf']} [controller=position+kf, noise=0, seed=0]: " \
+           "estimator.type: 'kalmann'" in result.output
+    assert f"bad.yaml:{at['nmpc+kf']} [controller=nmpc+kf, noise=0, seed=0]: " \
+           "estimator.disturbance_model:" in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()
+
+
 def _untimed(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if not any(k.startswith(t) for t in TIMING_KEYS)}
             for r in rows]
