@@ -367,7 +367,7 @@ def test_a_bad_estimator_in_a_preset_is_placed_at_the_presets_line(tmp_path: Pat
     bad.write_text(STUDY.replace(
         "    position: {model: position}\n",
         "    position+kf: {model: position, estimator: {type: kalmann}}\n"
-        "    nmpc+kf: {model: nmpc, estimator: {type: kalman, disturbance_model: input}}\n"
+        "    velocity+bias: {model: velocity, estimator: {disturbance_model: input}}\n"
         "    velocity+kf: {model: velocity, estimator: kalman}\n"), encoding="utf-8")
     at = {text.split(":")[0].strip(): i for i, text in enumerate(bad.read_text().splitlines(), 1)}
     result = study(str(bad), "--out", str(tmp_path / "out"))
@@ -380,7 +380,7 @@ def test_a_bad_estimator_in_a_preset_is_placed_at_the_presets_line(tmp_path: Pat
     assert result.exit_code == 2
     assert f"bad.yaml:{at['position+kf']} [controller=position+kf, noise=0, seed=0]: " \
            "estimator.type: 'kalmann'" in result.output
-    assert f"bad.yaml:{at['nmpc+kf']} [controller=nmpc+kf, noise=0, seed=0]: " \
+    assert f"bad.yaml:{at['velocity+bias']} [controller=velocity+bias, noise=0, seed=0]: " \
            "estimator.disturbance_model:" in result.output
     assert "Traceback" not in result.output
     assert not (tmp_path / "out").exists()
