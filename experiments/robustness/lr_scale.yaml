@@ -18,7 +18,7 @@ study:
     weight_tuning+kf: {model: weight_tuning, alpha: 2.8, estimator: {type: kalman, disturbance_model: input}}
     position+kf: {model: position, estimator: {type: kalman, disturbance_model: input}}
     velocity+kf: {model: velocity, estimator: {type: kalman, disturbance_model: input}}
-    nmpc+kf: {model: nmpc, estimator: {type: kalman}}   # nmpc takes no disturbance model yet
+    nmpc+kf: {model: nmpc, estimator: {type: kalman, disturbance_model: input}}
   references:
     dlc: {shape: double_lane_change}
     track: {shape: track}
