@@ -21,6 +21,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+from rmpc_cli.files import FileProblem, read_csv
+from rmpc_cli.limits import MAX_RESULT_FILE_BYTES
 from rmpc_cli.metrics import METRICS
 from rmpc_cli.results import atomic_write_text
 
@@ -35,12 +37,17 @@ SEED_PARAMS = ("seed", "disturbance.seed")
 CONFIDENCE = 0.95
 
 
+def _read_table(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """A results CSV, bounded (docs/limits.md); any problem is a ValueError naming ``path``."""
+    try:
+        return read_csv(path, MAX_RESULT_FILE_BYTES)
+    except FileProblem as exc:
+        raise ValueError(f"{path}: {exc.reason}") from None
+
+
 def read_summary(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     """The swept PARAM columns of a ``summary.csv`` and its rows (as text)."""
-    with path.open(encoding="utf-8", newline="") as fh:
-        reader = csv.DictReader(fh)
-        header = list(reader.fieldnames or [])
-        rows = list(reader)
+    header, rows = _read_table(path)
     if "run_id" not in header or "status" not in header:
         raise ValueError(f"{path}: not a summary.csv (no run_id or status column)")
     params = header[header.index("run_id") + 1:header.index("status")]
@@ -152,5 +159,4 @@ def write_aggregate(summary: Path, seeds: Sequence[str]) -> Path | None:
 
 def read_aggregate(path: Path) -> list[dict[str, str]]:
     """The rows of an ``aggregate.csv`` (text cells)."""
-    with path.open(encoding="utf-8", newline="") as fh:
-        return list(csv.DictReader(fh))
+    return _read_table(path)[1]

@@ -22,6 +22,7 @@ from rich.table import Table
 
 from rmpc_cli import __version__
 from rmpc_cli.errors import UserError
+from rmpc_cli.limits import MAX_LINE_CHARS, SWEEP_ROWS_SHOWN
 
 app = typer.Typer(
     name="rmpc",
@@ -37,8 +38,8 @@ DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks for err
 AllowDirOpt = Annotated[list[Path] | None, typer.Option(
     "--allow-dir", help="Also allow data files a spec names (reference.file) under this folder "
                         "(repeatable; default: the spec's folder and the current folder).")]
-#: longest line printed for one problem (values inside are already cut shorter)
-MAX_LINE_CHARS = 2000
+MaxRunsOpt = Annotated[int | None, typer.Option(
+    "--max-runs", min=1, help="Allow a grid of up to N points (default: see rmpc list).")]
 
 
 @contextlib.contextmanager
@@ -145,6 +146,7 @@ def run(
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the figures.")] = False,
     pdf: Annotated[bool, typer.Option("--pdf", help="Also write PDF figures.")] = False,
     allow_dir: AllowDirOpt = None,
+    max_runs: MaxRunsOpt = None,
     debug: DebugOpt = False,
 ) -> None:
     """Run one experiment and write results/<name>/<run id>/."""
@@ -152,7 +154,8 @@ def run(
     from rmpc_cli.sweep import check_spec
 
     with guarded(debug):
-        resolved = check_spec(spec, tuple(set_ or ()), allow_dir or ())
+        # --max-runs bounds the check of the spec's own sweep: block, as in validate and sweep
+        resolved = check_spec(spec, tuple(set_ or ()), allow_dir or (), max_runs)
         experiment = resolved.spec
         progress = LazyProgress(f"{experiment.name} ({experiment.controller.model})")
         try:
@@ -176,6 +179,7 @@ def validate(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a dotted key.")] = None,
     allow_dir: AllowDirOpt = None,
+    max_runs: MaxRunsOpt = None,
     debug: DebugOpt = False,
 ) -> None:
     """Check a spec completely without running it (its reference file, its controller and
@@ -183,7 +187,7 @@ def validate(
     from rmpc_cli.sweep import check_spec
 
     with guarded(debug):
-        experiment = check_spec(spec, tuple(set_ or ()), allow_dir or ()).spec
+        experiment = check_spec(spec, tuple(set_ or ()), allow_dir or (), max_runs).spec
         out.print(escape(f"{spec}: ok ({experiment.controller.model} on "
                          f"{experiment.reference.shape})"), soft_wrap=True)
 
@@ -327,9 +331,7 @@ def sweep(
     ] = False,
     out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip all figures.")] = False,
-    max_runs: Annotated[int | None, typer.Option(
-        "--max-runs", min=1, help="Allow a grid of up to N points (default: see rmpc list).")
-    ] = None,
+    max_runs: MaxRunsOpt = None,
     allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
 ) -> None:
@@ -372,10 +374,6 @@ def sweep(
                 raise typer.Exit(1)
     except KeyboardInterrupt:
         raise _interrupted() from None
-
-
-#: above this many runs ``rmpc sweep`` keeps no rows in memory (and prints none)
-SWEEP_ROWS_SHOWN = 1000
 
 
 def _print_sweep(grid: Any) -> None:
@@ -500,6 +498,7 @@ def study(
     out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
     make_report: Annotated[bool, typer.Option(
         "--report/--no-report", help="Write <out>/robustness/ when the runs are done.")] = True,
+    max_runs: MaxRunsOpt = None,
     debug: DebugOpt = False,
 ) -> None:
     """Run robustness studies (controllers x factors x seeds), then their report."""
@@ -511,7 +510,7 @@ def study(
     try:
         with guarded(debug):
             n_workers = check_workers(default_workers() if workers is None else workers)
-            plans = plan_studies(paths, out_dir, seeds)
+            plans = plan_studies(paths, out_dir, seeds, max_runs)
             total = sum(len(pl.points) for pl in plans)
             executor = Executor(n_workers, scheduler)
             # The executor first: it forks its workers before the progress bar's thread runs.

@@ -36,6 +36,7 @@ from types import TracebackType
 from typing import Any
 
 from rmpc_cli.errors import UserError
+from rmpc_cli.limits import MAX_WORKERS_PER_CORE, WATCHDOG_PERIOD_S
 from rmpc_cli.run import Run
 
 #: tracking metrics that must be finite for a run with status ``ok``
@@ -99,11 +100,6 @@ def compute(task: Task) -> TaskResult:
         return TaskResult(task.index, error=f"{type(exc).__name__}: {text}".rstrip(": "))
 
 
-#: ``--workers`` may be at most this many times the machine's cores (:func:`max_workers`):
-#: more processes than that only contend for the cores and memory
-MAX_WORKERS_PER_CORE = 4
-#: how often (s) a worker without ``prctl`` checks that its parent is still alive
-WATCHDOG_PERIOD_S = 0.5
 #: ``prctl`` option: the signal the kernel sends a process when its parent dies (Linux)
 _PR_SET_PDEATHSIG = 1
 

@@ -10,6 +10,8 @@ No message quotes a file's content.
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import stat
 from collections.abc import Sequence
@@ -126,3 +128,46 @@ def data_file(base_dir: Path, name: str, allowed: Sequence[Path] = ()) -> Path:
     raise FileProblem(
         f"{short(name)} is outside the spec's folder ({_real(base_dir)}) and the current "
         "folder; allow its folder with --allow-dir DIR")
+
+
+def read_text(path: Path, limit: int) -> str:
+    """The UTF-8 text of the regular file ``path`` (:func:`read_bounded`, ``limit`` bytes).
+
+    Raises
+    ------
+    FileProblem
+        As :func:`read_bounded`, or the bytes are not UTF-8 (named by offset only).
+    """
+    raw = read_bounded(path, limit)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileProblem(f"not UTF-8 text (byte {exc.start})") from None
+
+
+def read_csv(path: Path, limit: int) -> tuple[list[str], list[dict[str, str]]]:
+    """The header and rows of the CSV file ``path`` (a results file rmpc wrote), bounded.
+
+    Every row must have as many fields as the header: a short or long row, a field over
+    Python csv's field limit or a NUL is refused by line number (no content is quoted).
+
+    Raises
+    ------
+    FileProblem
+        As :func:`read_text`, or the text is not such a CSV table.
+    """
+    reader = csv.reader(io.StringIO(read_text(path, limit), newline=""))
+    try:
+        header = next(reader, [])
+        rows = []
+        for record in reader:
+            if not record:
+                continue
+            if len(record) != len(header):
+                raise FileProblem(f"line {reader.line_num}: {len(record)} fields, the header "
+                                  f"has {len(header)}")
+            rows.append(dict(zip(header, record, strict=True)))
+    except csv.Error as exc:
+        raise FileProblem(f"line {reader.line_num}: not CSV ({one_line(str(exc), MAX_ECHO_CHARS)})"
+                          ) from None
+    return header, rows

@@ -43,6 +43,37 @@ MAX_NAME_CHARS = 100
 #: Longest value echoed in a message (characters); longer ones end with an ellipsis.
 MAX_ECHO_CHARS = 80
 
+#: Largest value of a count key: ``controller.horizon``, ``controller.control_horizon``,
+#: ``plant.substeps``, ``controller.nmpc.max_iterations`` (the QP grows with the horizon).
+MAX_COUNT = 1000
+
+#: Most samples a path may have: 10 km at the default 5 cm spacing (a circle of radius up to
+#: about 1.27 km, a figure-eight loop up to about 0.64 km). Building and tracking a path this
+#: size peaks near 120 MB (docs/references.md).
+MAX_PATH_SAMPLES = 200_000
+
+#: Most seeds per grid point of a study (``study.seeds``, ``rmpc study --seeds``).
+MAX_STUDY_SEEDS = 100_000
+
+#: ``--workers`` may be at most this many times the machine's cores: more processes than
+#: that only contend for the cores and memory (docs/processes.md).
+MAX_WORKERS_PER_CORE = 4
+
+#: Largest results file read back (bytes): ``summary.csv``, ``aggregate.csv``,
+#: ``trajectory.csv``, ``metrics.json`` of a folder given to ``rmpc report`` or ``rmpc plot``.
+MAX_RESULT_FILE_BYTES = 1 << 30
+
+#: Above this many runs ``rmpc sweep`` keeps no rows in memory: no table, no sweep figures
+#: (the rows stream to ``summary.csv``).
+SWEEP_ROWS_SHOWN = 1000
+
+#: Longest line printed for one problem (values inside are already cut to MAX_ECHO_CHARS).
+MAX_LINE_CHARS = 2000
+
+#: How often (s) a worker without ``prctl`` checks that its parent is still alive
+#: (docs/processes.md). Not an input limit: the longest a worker outlives a killed parent.
+WATCHDOG_PERIOD_S = 0.5
+
 #: Folders under which no file is ever read (kernel pseudo-files and devices).
 FORBIDDEN_ROOTS = ("/proc", "/sys", "/dev")
 
@@ -59,4 +90,13 @@ TABLE: dict[str, tuple[object, str]] = {
     "MAX_SWEEP_RUNS": (MAX_SWEEP_RUNS, "points per sweep grid (rmpc sweep --max-runs raises it)"),
     "MAX_NAME_CHARS": (MAX_NAME_CHARS, "length of name [chars]"),
     "MAX_ECHO_CHARS": (MAX_ECHO_CHARS, "longest value echoed in a message [chars]"),
+    "MAX_COUNT": (MAX_COUNT, "horizon, control_horizon, plant.substeps, nmpc.max_iterations"),
+    "MAX_PATH_SAMPLES": (MAX_PATH_SAMPLES, "samples of a path (its length / 0.05 m)"),
+    "MAX_STUDY_SEEDS": (MAX_STUDY_SEEDS, "seeds per grid point of a study"),
+    "MAX_WORKERS_PER_CORE": (MAX_WORKERS_PER_CORE, "--workers at most this x the cores"),
+    "MAX_RESULT_FILE_BYTES": (MAX_RESULT_FILE_BYTES,
+                              "a results file read back by rmpc report / plot [bytes]"),
+    "SWEEP_ROWS_SHOWN": (SWEEP_ROWS_SHOWN, "rmpc sweep shows a table and figures up to this"),
+    "MAX_LINE_CHARS": (MAX_LINE_CHARS, "longest error line printed [chars]"),
+    "WATCHDOG_PERIOD_S": (WATCHDOG_PERIOD_S, "a worker checks its parent is alive every [s]"),
 }

@@ -322,7 +322,8 @@ def grouped_boxplot(data: dict[str, dict[str, list[float]]], ylabel: str,
     ax.set_xticks(range(len(conditions)), conditions, rotation=20 if len(conditions) > 4 else 0)
     ax.set(ylabel=ylabel, title=title)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(loc="best", fontsize="small")
+    if every:  # no box at all (every run failed): no legend, and no matplotlib warning
+        ax.legend(loc="best", fontsize="small")
     return fig
 
 

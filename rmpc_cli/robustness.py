@@ -21,11 +21,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from rmpc_cli.aggregate import AGGREGATE_FILE, SEED_PARAMS, read_aggregate, read_summary
 from rmpc_cli.errors import UserError
+from rmpc_cli.files import FileProblem, read_text, short
+from rmpc_cli.limits import MAX_RESULT_FILE_BYTES
 from rmpc_cli.results import FIGURES_DIR, SPEC_FILE, atomic_write_text
+from rmpc_cli.spec import parse_yaml, read_spec_text
 
 #: summary.csv columns naming the controller, in order of preference
 CONTROLLER_COLUMNS = ("controller", "model", "controller.model")
@@ -96,11 +97,29 @@ class Verdict:
     ranked: list[Cell]
 
 
-def _float(text: str | None) -> float | None:
+class _Corrupt(ValueError):
+    """A cell of a results CSV that is not what rmpc writes (named by column, no content)."""
+
+
+def _float(text: str | None, column: str = "") -> float | None:
+    """A number cell: empty, NaN or infinite is None (no value); text is corrupt."""
     if text is None or text == "":
         return None
-    value = float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        raise _Corrupt(f"{column}: not a number") from None
     return value if math.isfinite(value) else None
+
+
+def _count(text: str, column: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise _Corrupt(f"{column}: not a whole number") from None
+    if value < 0:
+        raise _Corrupt(f"{column}: negative")
+    return value
 
 
 def find_studies(roots: Sequence[Path]) -> list[Path]:
@@ -119,16 +138,21 @@ def find_studies(roots: Sequence[Path]) -> list[Path]:
 
 
 def _single_controller(folder: Path, rows: list[dict[str, str]]) -> str:
+    """The model of a one-controller sweep, from its first run's ``spec.yaml`` (read as a
+    spec is: a bounded regular file, safe YAML within the limits)."""
     for row in rows:
-        spec = folder / row.get("run_id", "") / SPEC_FILE
-        if spec.is_file():
-            data = yaml.safe_load(spec.read_text(encoding="utf-8"))
-            return str(data.get("controller", {}).get("model", "?"))
+        run_id = row.get("run_id", "")
+        spec = folder / run_id / SPEC_FILE
+        if run_id and "/" not in run_id and spec.is_file():
+            data = parse_yaml(read_spec_text(spec), str(spec))
+            controller = data.get("controller")
+            return str(controller.get("model", "?")) if isinstance(controller, dict) else "?"
     return "?"
 
 
 def load_study(folder: Path) -> Study:
-    """Read a study folder (``summary.csv`` and ``aggregate.csv``)."""
+    """Read a study folder (``summary.csv`` and ``aggregate.csv``): bounded regular files,
+    every column the report reads present and every count a count (else a UserError)."""
     try:
         params, rows = read_summary(folder / "summary.csv")
         aggregate = read_aggregate(folder / AGGREGATE_FILE)
@@ -140,6 +164,23 @@ def load_study(folder: Path) -> Study:
     ctrl_col = next((c for c in CONTROLLER_COLUMNS if c in params), None)
     fixed = None if ctrl_col is not None else _single_controller(folder, rows)
     cond_cols = [p for p in params if p not in seeds and p != ctrl_col]
+    if not aggregate:
+        raise UserError(f"{folder}: {AGGREGATE_FILE} has no rows (rerun rmpc study or sweep)")
+    need = [*cond_cols, *([ctrl_col] if ctrl_col else []), "n", "n_ok"]
+    missing = [c for c in need if c not in aggregate[0]]
+    if missing:
+        raise UserError(f"{folder}: {AGGREGATE_FILE}: no column {short(missing[0])} (not the "
+                        "aggregate of this summary.csv)")
+    try:
+        return _study(folder, params, rows, aggregate, seeds, ctrl_col, fixed, cond_cols)
+    except _Corrupt as exc:
+        raise UserError(f"{folder}: {exc}") from None
+
+
+def _study(folder: Path, params: list[str], rows: list[dict[str, str]],
+           aggregate: list[dict[str, str]], seeds: list[str], ctrl_col: str | None,
+           fixed: str | None, cond_cols: list[str]) -> Study:
+    """The :class:`Study` of checked tables (a bad cell raises :class:`_Corrupt`)."""
 
     def keys(row: dict[str, str]) -> tuple[str, str]:
         condition = ", ".join(f"{c}={row.get(c, '')}" for c in cond_cols) or "nominal"
@@ -148,18 +189,28 @@ def load_study(folder: Path) -> Study:
     cells: dict[tuple[str, str], Cell] = {}
     conditions: list[str] = []
     controllers: list[str] = []
-    for agg in aggregate:
+    for line, agg in enumerate(aggregate, start=2):
         condition, controller = keys(agg)
-        cells[condition, controller] = Cell(
-            controller, condition, int(agg["n"]), int(agg["n_ok"]),
-            _float(agg.get("lane_kept_fraction")), _float(agg.get(f"{METRIC}_mean")),
-            _float(agg.get(f"{METRIC}_ci95")),
-            extra={m: _float(agg.get(f"{m}_mean")) for m in EXTRA})
+        where = f"{AGGREGATE_FILE}: line {line}"
+        try:
+            n, n_ok = _count(agg["n"], "n"), _count(agg["n_ok"], "n_ok")
+            if n < 1 or n_ok > n:
+                raise _Corrupt("n_ok and n: need 0 <= n_ok <= n and n >= 1")
+            lane, mean, half = (_float(agg.get(c), c) for c in
+                                ("lane_kept_fraction", f"{METRIC}_mean", f"{METRIC}_ci95"))
+            cells[condition, controller] = Cell(
+                controller, condition, n, n_ok, lane, mean, half,
+                extra={m: _float(agg.get(f"{m}_mean"), f"{m}_mean") for m in EXTRA})
+        except _Corrupt as exc:
+            raise _Corrupt(f"{where}: {exc}") from None
         conditions += [condition] if condition not in conditions else []
         controllers += [controller] if controller not in controllers else []
-    for row in rows:
+    for line, row in enumerate(rows, start=2):
         cell = cells.get(keys(row))
-        value = _float(row.get(METRIC))
+        try:
+            value = _float(row.get(METRIC), METRIC)
+        except _Corrupt as exc:
+            raise _Corrupt(f"summary.csv: line {line}: {exc}") from None
         if cell is not None and value is not None:
             cell.values.append(value)
     n_seeds = len({row.get(seeds[0]) for row in rows})
@@ -394,14 +445,23 @@ def write_report(studies: Sequence[Study], out_dir: Path, *, figures: bool = Tru
     return path
 
 
-def update_readme(readme: Path, findings: str) -> None:
-    """Replace the text between the README's findings markers with ``findings``."""
-    text = readme.read_text(encoding="utf-8")
+def _readme_parts(readme: Path) -> tuple[str, str]:
+    """The README's text before its start marker and from its end marker (bounded read)."""
+    try:
+        text = read_text(readme, MAX_RESULT_FILE_BYTES)
+    except FileProblem as exc:
+        raise UserError(f"{readme}: {exc.reason}") from None
     if README_START not in text or README_END not in text:
         raise UserError(f"{readme}: no findings markers ({README_START!r} ... "
                         f"{README_END!r}); add them where the findings go")
     head, rest = text.split(README_START, 1)
     _, tail = rest.split(README_END, 1)
+    return head, tail
+
+
+def update_readme(readme: Path, findings: str) -> None:
+    """Replace the text between the README's findings markers with ``findings``."""
+    head, tail = _readme_parts(readme)
     atomic_write_text(readme, f"{head}{README_START}\n{findings}{README_END}{tail}")
 
 
@@ -413,6 +473,8 @@ def report(roots: Sequence[Path], out_dir: Path, *, figures: bool = True,
         raise UserError(f"{', '.join(map(str, roots))}: no seed sweep found (no "
                         f"{AGGREGATE_FILE}; run `rmpc study` or `rmpc sweep ... seed` first)")
     studies = [load_study(f) for f in folders]
+    if readme is not None:
+        _readme_parts(readme)  # checked before anything is written
     path = write_report(studies, out_dir, figures=figures)
     if readme is not None:
         update_readme(readme, findings_markdown(studies))

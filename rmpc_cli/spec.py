@@ -30,7 +30,7 @@ from pydantic import (
 
 from rmpc_cli.errors import SpecError
 from rmpc_cli.files import FileProblem, one_line, read_bounded, short
-from rmpc_cli.limits import MAX_ECHO_CHARS, MAX_NAME_CHARS, MAX_SPEC_BYTES
+from rmpc_cli.limits import MAX_COUNT, MAX_ECHO_CHARS, MAX_NAME_CHARS, MAX_SPEC_BYTES
 from rmpc_cli.yamlsafe import load_yaml
 
 
@@ -45,7 +45,7 @@ NotBool = BeforeValidator(_not_bool)
 Positive = Annotated[float, NotBool, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, NotBool, Field(ge=0.0, allow_inf_nan=False)]
 Finite = Annotated[float, NotBool, Field(allow_inf_nan=False)]
-Count = Annotated[int, NotBool, Field(ge=1, le=1000)]
+Count = Annotated[int, NotBool, Field(ge=1, le=MAX_COUNT)]
 
 MODELS = ("baseline", "weight_tuning", "position", "velocity", "nmpc")
 SIGNAL_SHAPES = ("step", "sine")

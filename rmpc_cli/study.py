@@ -31,8 +31,10 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from rmpc_cli.errors import SpecError, UserError
+from rmpc_cli.limits import MAX_STUDY_SEEDS
 from rmpc_cli.spec import Locator, parse_yaml_lines, read_spec_text
 from rmpc_cli.sweep import ALIASES, Plan, Preset, SweepParam, dotted_key, plan
+from rmpc_cli.validation import check_grid_size
 
 #: the PARAM under which the controller presets are swept (a column of summary.csv)
 CONTROLLER_PARAM = "controller"
@@ -45,7 +47,7 @@ class StudyBlock(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str = Field(pattern=r"^[A-Za-z0-9_-]+$")
-    seeds: int = Field(20, ge=1, le=100000)
+    seeds: int = Field(20, ge=1, le=MAX_STUDY_SEEDS)
     controllers: dict[str, dict[str, Any]] = Field(min_length=1)
     references: dict[str, dict[str, Any]] = Field(min_length=1)
     factors: dict[str, list[Any]] = Field(default_factory=dict)
@@ -60,7 +62,7 @@ def study_files(paths: Sequence[Path]) -> list[Path]:
             if not found:
                 raise UserError(f"{path}: no *.yaml study files in this folder")
             files.extend(found)
-        elif path.is_file():
+        elif path.exists():  # read_spec_text refuses what is not a regular file
             files.append(path)
         else:
             raise UserError(f"{path}: no such file or folder")
@@ -115,14 +117,22 @@ def _locator(path: Path, lines: Lines, label: str) -> Locator:
 
 
 def plan_study(path: Path, out_root: Path, seeds: int | None = None,
-               duration_cap: float | None = None) -> list[Plan]:
+               duration_cap: float | None = None, max_runs: int | None = None) -> list[Plan]:
     """One plan per reference of the study file at ``path`` (every point validated).
 
     ``seeds`` overrides ``study.seeds`` (e.g. a quick look with 3 seeds); ``duration_cap``
-    (s) shortens longer runs (``rmpc reproduce --quick``).
+    (s) shortens longer runs (``rmpc reproduce --quick``); ``max_runs`` raises the grid
+    limit (``--max-runs``), checked on the counts before any point or seed list is made.
     """
     block, spec, lines = _block(path)
+    if seeds is not None and not 1 <= seeds <= MAX_STUDY_SEEDS:
+        raise SpecError(f"--seeds {seeds}: study.seeds: must be between 1 and "
+                        f"{MAX_STUDY_SEEDS} (docs/limits.md)")
     n_seeds = seeds if seeds is not None else block.seeds
+    counts = [len(block.controllers), *(len(v) for v in block.factors.values()), n_seeds]
+    made = " x ".join([f"{counts[0]} controllers", *map(str, counts[1:-1]), f"{n_seeds} seeds"])
+    place = f"--seeds {seeds}" if seeds is not None else _place(path, lines, ("study", "seeds"))
+    check_grid_size(counts, max_runs, place, "study.seeds", made)
     controllers = [Preset(label, tuple(settings.items()))
                    for label, settings in block.controllers.items()]
     params = [SweepParam(CONTROLLER_PARAM, CONTROLLER_PARAM, controllers),
@@ -137,19 +147,20 @@ def plan_study(path: Path, out_root: Path, seeds: int | None = None,
         data = {**spec, "name": f"{block.name}_{label}", "reference": reference}
         where = _locator(path, lines, label)
         plan(data, path.parent, probe, out_root, str(path), duration_cap=duration_cap,
-             locator=where)
+             locator=where, max_runs=max_runs)
         plans.append(plan(data, path.parent, params, out_root, str(path),
-                          duration_cap=duration_cap, locator=where))
+                          duration_cap=duration_cap, locator=where, max_runs=max_runs))
     return plans
 
 
-def plan_studies(paths: Sequence[Path], out_root: Path, seeds: int | None = None) -> list[Plan]:
+def plan_studies(paths: Sequence[Path], out_root: Path, seeds: int | None = None,
+                 max_runs: int | None = None) -> list[Plan]:
     """Every plan of every study file (all validated before anything runs)."""
     plans: list[Plan] = []
     problems: list[str] = []
     for path in study_files(paths):
         try:
-            plans.extend(plan_study(path, out_root, seeds))
+            plans.extend(plan_study(path, out_root, seeds, max_runs=max_runs))
         except UserError as exc:
             problems.extend(exc.problems)
     if problems:

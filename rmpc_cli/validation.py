@@ -15,11 +15,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, get_args, get_origin
 
 import annotated_types
 import numpy as np
 from pydantic import BaseModel
+from pydantic.fields import FieldInfo
 
 from rmpc_cli.controllers import build_controller
 from rmpc_cli.errors import SpecError, UserError
@@ -77,6 +78,17 @@ def _magnitudes(node: Any, path: tuple[str, ...] = ()) -> list[tuple[str, float]
     return out
 
 
+def _strictly_positive(info: FieldInfo) -> bool:
+    """Whether a field must be > 0: its own metadata, or that of an optional's number type
+    (``Positive | None`` keeps ``gt=0`` inside the union's ``Annotated`` member)."""
+    metas = list(info.metadata)
+    for arg in get_args(info.annotation):
+        if get_origin(arg) is Annotated:
+            for meta in get_args(arg)[1:]:
+                metas += meta.metadata if isinstance(meta, FieldInfo) else [meta]
+    return any(isinstance(m, annotated_types.Gt) and m.gt == 0 for m in metas)
+
+
 def _tiny(model: BaseModel, path: tuple[str, ...] = ()) -> list[tuple[str, float]]:
     """Every value of a strictly positive real key below MIN_POSITIVE, with its dotted key."""
     out: list[tuple[str, float]] = []
@@ -87,7 +99,7 @@ def _tiny(model: BaseModel, path: tuple[str, ...] = ()) -> list[tuple[str, float
         elif (isinstance(value, float) and value < MIN_POSITIVE
               and not (isinstance(info.json_schema_extra, dict)
                        and info.json_schema_extra.get(TINY_OK))
-              and any(isinstance(m, annotated_types.Gt) and m.gt == 0 for m in info.metadata)):
+              and _strictly_positive(info)):
             out.append((".".join((*path, name)), value))
     return out
 
@@ -177,11 +189,14 @@ def check(data: dict[str, Any], base_dir: Path, locator: Locator,
     return spec, resolved
 
 
-def check_grid_size(counts: Sequence[int], max_runs: int | None, where: str) -> None:
+def check_grid_size(counts: Sequence[int], max_runs: int | None, where: str,
+                    key: str = "sweep", what: str = "") -> None:
     """Refuse a grid of more than ``max_runs`` (default MAX_SWEEP_RUNS) points before it is
-    expanded; ``counts`` are the value counts of the swept parameters."""
+    expanded; ``counts`` are the value counts of the swept parameters, ``key`` the key the
+    line names and ``what`` how the count is made (e.g. ``2 controllers x 4 x 20 seeds``)."""
     limit = MAX_SWEEP_RUNS if max_runs is None else max_runs
     total = math.prod(counts)
     if total > limit:
-        raise SpecError(f"{where}: sweep: the grid has {total} points, over the limit of {limit} "
-                        "(raise it with rmpc sweep --max-runs N)")
+        made = f" ({what})" if what else ""
+        raise SpecError(f"{where}: {key}: the grid has {total} points{made}, over the limit of "
+                        f"{limit} (raise it with --max-runs N)")

@@ -276,9 +276,29 @@ def test_max_runs_raises_and_lowers_the_grid_limit(tmp_path: Path) -> None:
     grid = ["sweep", "seed", "alpha", "--spec", str(spec), "--values", "0:1", "--values", "1,2"]
     [line] = refused(*grid, "--max-runs", "3", "--out", "out")
     assert line == f"{spec}: sweep: the grid has 4 points, over the limit of 3 (raise it with " \
-                   "rmpc sweep --max-runs N)"
+                   "--max-runs N)"
     res = runner.invoke(app, [*grid, "--max-runs", "4", "--workers", "1", "--no-plots",
                               "--out", str(tmp_path / "res")])
+    assert res.exit_code == 0, res.output
+
+
+def test_validate_and_run_take_max_runs_as_sweep_does(tmp_path: Path) -> None:
+    """One validation: the spec's own sweep: block over the default limit is refused by
+    validate, run and sweep alike, and --max-runs N lets all three accept it."""
+    block = STEP + "sweep:\n  seed: [" + ", ".join(map(str, range(101))) + "]\n" \
+        "  alpha: [" + ", ".join(str(1 + a / 100) for a in range(100)) + "]\n"
+    spec = write(tmp_path, block, "b.yaml")
+    sweep = ["sweep", "seed", "alpha", "--spec", str(spec), "--out", "out"]
+    lines = {tuple(refused(*cmd)) for cmd in (["validate", str(spec)], sweep,
+                                             ["run", str(spec), "--out", "out"])}
+    assert lines == {(f"{spec}: sweep: the grid has 10100 points, over the limit of "
+                      f"{limits.MAX_SWEEP_RUNS} (raise it with --max-runs N)",)}
+    small = write(tmp_path, STEP + "sweep:\n  seed: [0, 1]\n  alpha: [1, 2]\n", "s.yaml")
+    for cmd in (["validate", str(small)], ["run", str(small), "--out", "out", "--no-plots"]):
+        [line] = refused(*cmd, "--max-runs", "3")
+        assert line.endswith("the grid has 4 points, over the limit of 3 (raise it with "
+                             "--max-runs N)")
+    res = runner.invoke(app, ["validate", str(small), "--max-runs", "4"])
     assert res.exit_code == 0, res.output
 
 
@@ -458,6 +478,8 @@ def _human(value: object) -> str:
         return f"{value >> 20} MiB"
     if isinstance(value, int):
         return f"{value:,}"
+    if 0.01 <= value < 1000:  # a period in seconds
+        return f"{value:g}"
     return f"{value:.0e}".replace("e+0", "e").replace("e-0", "e-")
 
 
@@ -478,3 +500,13 @@ def test_reproduce_refuses_before_running(tmp_path: Path) -> None:
     [line] = refused("reproduce", "--quick", "--workers", "1", "--out", "out")
     assert located(line, bad, "controller.solver") == 5
     assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("key", ["estimator.measurement_std.y", "estimator.measurement_std.psi",
+                                 "estimator.process_std.disturbance"])
+def test_optional_positive_keys_have_the_smallest_value_too(tmp_path: Path, key: str) -> None:
+    """``measurement_std`` entries are ``Positive | None``: MIN_POSITIVE applies inside the
+    optional as well (1e-300 squared underflows the filter's noise covariance to 0)."""
+    [line] = run_refused(write(tmp_path, STEP), "--set", f"{key}=1e-300")
+    assert line == f"--set {key}=1e-300: {key}: 1e-300 is below the smallest allowed value " \
+                   f"{limits.MIN_POSITIVE:g}"

@@ -14,7 +14,7 @@ within them give the numbers they always gave) and later laps repeat them. Progr
 increasing (it is the arc length driven). See ``docs/references.md``.
 
 Building a path refuses absurd sizes before allocating anything: at most
-:data:`MAX_PATH_SAMPLES` samples (:class:`PathSizeError`).
+:data:`~rmpc_cli.limits.MAX_PATH_SAMPLES` samples (:class:`PathSizeError`).
 
 Shape builders: :func:`lane_change`, :func:`double_lane_change` (ISO 3888-1, with cones),
 :func:`circle`, :func:`figure_eight`, :func:`waypoints` (from points, see
@@ -39,7 +39,7 @@ from scipy import interpolate
 
 from rmpc_cli.errors import ReferenceDataError
 from rmpc_cli.files import FileProblem, read_bounded
-from rmpc_cli.limits import MAX_CSV_FIELD_CHARS, MAX_DATA_FILE_BYTES
+from rmpc_cli.limits import MAX_CSV_FIELD_CHARS, MAX_DATA_FILE_BYTES, MAX_PATH_SAMPLES
 from rmpc_cli.references.base import Drawing, ErrorSample, FloatArray, Window, unwrap_near
 from rmpc_cli.references.pathkernel import PathKernel, WindowPlan
 
@@ -49,14 +49,10 @@ DEFAULT_DS = 0.05
 CLOSED_EXTRA = 0.25
 """Fraction of a lap a closed curve's samples extend past one lap."""
 
-MAX_PATH_SAMPLES = 200_000
-"""Most samples a path may have: 10 km at the default 5 cm spacing (a circle of radius up to
-about 1.27 km, a figure-eight loop up to about 0.64 km). Building and tracking a path this
-size peaks near 120 MB."""
-
 
 class PathSizeError(ValueError):
-    """A path would need more than :data:`MAX_PATH_SAMPLES` samples (or an infinite number)."""
+    """A path would need more than :data:`~rmpc_cli.limits.MAX_PATH_SAMPLES` samples (or an
+    infinite number)."""
 
 
 def _check_samples(total: float, ds: float) -> None:

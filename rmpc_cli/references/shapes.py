@@ -39,7 +39,7 @@ def build_path_reference(ref: _Ref, base_dir: FsPath) -> PathReference:
     ------
     ReferenceDataError
         One line naming the key, if the path cannot be built: too many samples
-        (:data:`~rmpc_cli.references.paths.MAX_PATH_SAMPLES`, checked before allocating),
+        (:data:`~rmpc_cli.limits.MAX_PATH_SAMPLES`, checked before allocating),
         an overflow, or a malformed waypoints file.
     """
     shape = str(getattr(ref, "shape", ""))
