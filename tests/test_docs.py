@@ -58,3 +58,20 @@ def test_no_code_cites_files_outside_the_repository() -> None:
              for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
              if any(name in line for name in OUTSIDE)]
     assert not found, "cite docs/<page>.md instead:\n" + "\n".join(found)
+
+
+#: a cited section: ``docs/model.md, section 5``
+SECTION_LINK = re.compile(r"docs/([A-Za-z0-9_\-]+\.md),? section (\d+)")
+
+
+def test_cited_sections_exist() -> None:
+    """``docs/<page>.md, section N`` names a numbered heading ``## N.`` of that page."""
+    missing = []
+    for path in _code_files():
+        for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for page, number in SECTION_LINK.findall(line):
+                target = DOCS / page
+                headings = target.read_text(encoding="utf-8") if target.is_file() else ""
+                if not re.search(rf"^#+ {number}\.", headings, flags=re.MULTILINE):
+                    missing.append(f"{path.relative_to(REPO)}:{lineno}: {page} section {number}")
+    assert not missing, missing

@@ -378,7 +378,7 @@ def test_aggregate_is_identical_whatever_the_executor(study_file: Path,
         got[label] = _untimed(read_csv(out / "tstudy_dlc" / "aggregate.csv"))
     # dashboard on a free port: None means the default 8787, which another process may hold
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=":0") as cluster:
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         out = tmp_path / "dask"
         result = study(str(study_file), "--scheduler", cluster.scheduler_address, "--out",
                        str(out), "--no-report")
