@@ -255,6 +255,7 @@ def plot(
 ) -> None:
     """Redraw the figures of a run folder from its files."""
     from rmpc_cli.experiment import resolve
+    from rmpc_cli.files import short
     from rmpc_cli.results import SPEC_FILE, is_complete, read_run
     from rmpc_cli.spec import load_spec
 
@@ -265,7 +266,17 @@ def plot(
         resolved = resolve(load_spec(run_dir / SPEC_FILE), run_dir)
         from rmpc_cli.plots import save_run_figures
 
-        save_run_figures(read_run(run_dir), resolved.reference, run_dir, pdf=pdf)
+        try:
+            run_data = read_run(run_dir)
+        except ValueError as exc:  # a results file rmpc did not write (docs/limits.md)
+            raise UserError(f"{run_dir}: cannot read the run: {exc}") from None
+        try:
+            save_run_figures(run_data, resolved.reference, run_dir, pdf=pdf)
+        except KeyError as exc:
+            if exc.args and exc.args[0] in run_data.data:
+                raise
+            raise UserError(f"{run_dir}: cannot read the run: trajectory.csv has no column "
+                            f"{short(exc.args[0] if exc.args else '')}") from None
         out.print(f"figures written to {run_dir / 'figures'}")
 
 

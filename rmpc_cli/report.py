@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,7 +29,10 @@ from rich.markup import escape as escape_markup
 
 from rmpc_cli.aggregate import SEED_PARAMS, describe
 from rmpc_cli.errors import UserError
-from rmpc_cli.results import METRICS_FILE, SPEC_FILE, find_runs
+from rmpc_cli.files import FileProblem, read_csv
+from rmpc_cli.limits import MAX_RESULT_FILE_BYTES
+from rmpc_cli.results import METRICS_FILE, SPEC_FILE, find_runs, read_metrics
+from rmpc_cli.spec import parse_yaml, read_spec_text
 
 #: the paper's Table 2 as printed: model -> (SSD m^2, time/iteration s, total s)
 PAPER_TABLE2: dict[str, dict[str, float]] = {
@@ -126,11 +128,11 @@ def collect(roots: Sequence[Path]) -> list[Record]:
         folders.extend(f for f in found if f not in folders)
     records = []
     for folder in folders:
-        try:
-            metrics = json.loads((folder / METRICS_FILE).read_text(encoding="utf-8"))
-            spec = yaml.safe_load((folder / SPEC_FILE).read_text(encoding="utf-8"))
-        except (OSError, ValueError, yaml.YAMLError) as exc:
+        try:  # bounded reads, safe YAML within the limits (docs/limits.md)
+            metrics = read_metrics(folder / METRICS_FILE)
+        except ValueError as exc:
             raise UserError(f"{folder}: cannot read the run: {exc}") from None
+        spec = parse_yaml(read_spec_text(folder / SPEC_FILE), str(folder / SPEC_FILE))
         if not isinstance(metrics, dict) or not isinstance(spec, dict):
             raise UserError(f"{folder}: metrics.json or spec.yaml is not a mapping")
         name = str(spec.get("name", folder.parent.name))
@@ -144,12 +146,13 @@ def _sweep_labels(experiment_dir: Path) -> list[tuple[str, str]] | None:
     path = experiment_dir / "summary.csv"
     if not path.is_file():
         return None
-    with path.open(encoding="utf-8", newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, [])
-        rows = list(reader)
+    try:  # bounded, every row as long as the header (docs/limits.md)
+        header, records = read_csv(path, MAX_RESULT_FILE_BYTES)
+    except FileProblem as exc:
+        raise UserError(f"{path}: cannot read: {exc.reason}") from None
     if "run_id" not in header or "status" not in header:
         return None
+    rows = [[rec[h] for h in header] for rec in records]
     first, stop = header.index("run_id") + 1, header.index("status")
     params = header[first:stop]
     # a seed sweep's runs group by their other values: one entry per Monte Carlo cell

@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from rmpc_cli.files import FileProblem, read_csv, read_text
+from rmpc_cli.limits import MAX_RESULT_FILE_BYTES
 from rmpc_cli.run import (
     INT_COLUMNS,
     OPTIONAL_COLUMNS,
@@ -31,7 +32,7 @@ from rmpc_cli.run import (
     TRAJECTORY_COLUMNS,
     Run,
 )
-from rmpc_cli.spec import dump_yaml
+from rmpc_cli.spec import dump_yaml, parse_yaml, read_spec_text
 
 SPEC_FILE = "spec.yaml"
 TRAJECTORY_FILE = "trajectory.csv"
@@ -192,30 +193,75 @@ def is_complete(folder: Path) -> bool:
     return all((folder / name).is_file() for name in REQUIRED_FILES)
 
 
+def _column(path: Path, name: str, values: list[str], parse: Any, dtype: Any) -> Any:
+    """``values`` parsed by ``parse``; a bad cell is a ValueError naming its line and column
+    (never its content)."""
+    try:
+        return np.asarray([parse(v) for v in values], dtype=dtype)
+    except (ValueError, OverflowError):
+        for line, v in enumerate(values, start=2):
+            try:
+                parse(v)
+            except (ValueError, OverflowError):
+                raise ValueError(f"{path.name}: line {line}: {name}: not a "
+                                 f"{'whole ' if dtype is np.int64 else ''}number") from None
+        raise
+
+
 def read_trajectory(path: Path) -> dict[str, Any]:
-    """Columns of a ``trajectory.csv`` (floats exact, ints, status strings)."""
-    with path.open(encoding="utf-8", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    header = list(rows[0].keys()) if rows else list(TRAJECTORY_COLUMNS)
+    """Columns of a ``trajectory.csv`` (floats exact, ints, status strings).
+
+    The file is read as any results file (docs/limits.md): a bounded regular file, every row
+    as long as the header. Raises ValueError (naming the file, and a line and column where a
+    cell is at fault) on a file rmpc did not write.
+    """
+    try:
+        header, rows = read_csv(path, MAX_RESULT_FILE_BYTES)
+    except FileProblem as exc:
+        raise ValueError(f"{path.name}: {exc.reason}") from None
+    if not rows:
+        header = list(TRAJECTORY_COLUMNS)
     data: dict[str, Any] = {}
     for name in header:
         values = [row[name] for row in rows]
         if name in STR_COLUMNS:
             data[name] = values
         elif name in INT_COLUMNS:
-            data[name] = np.asarray([int(v) for v in values], dtype=np.int64)
+            data[name] = _column(path, name, values, int, np.int64)
         elif name in OPTIONAL_COLUMNS:
-            data[name] = np.asarray([float(v) if v else math.nan for v in values], dtype=float)
+            data[name] = _column(path, name, values, lambda v: float(v) if v else math.nan,
+                                 float)
         else:
-            data[name] = np.asarray([float(v) for v in values], dtype=float)
+            data[name] = _column(path, name, values, float, float)
     return data
 
 
+def read_metrics(path: Path) -> dict[str, Any]:
+    """A ``metrics.json`` mapping (bounded read); ValueError if it is not one."""
+    try:
+        metrics = json.loads(read_text(path, MAX_RESULT_FILE_BYTES))
+    except FileProblem as exc:
+        raise ValueError(f"{path.name}: {exc.reason}") from None
+    except (ValueError, RecursionError):
+        raise ValueError(f"{path.name}: not JSON") from None
+    if not isinstance(metrics, dict):
+        raise ValueError(f"{path.name}: not a JSON mapping")
+    return metrics
+
+
 def read_run(folder: Path) -> Run:
-    """Load a run folder back into a :class:`Run` (metrics go into ``info``)."""
-    spec = yaml.safe_load((folder / SPEC_FILE).read_text(encoding="utf-8"))
+    """Load a run folder back into a :class:`Run` (metrics go into ``info``).
+
+    Raises
+    ------
+    SpecError
+        ``spec.yaml`` is not a spec file (read as one: bounded, safe YAML within the limits).
+    ValueError
+        ``trajectory.csv`` or ``metrics.json`` is not what rmpc writes.
+    """
+    spec = parse_yaml(read_spec_text(folder / SPEC_FILE), str(folder / SPEC_FILE))
     data = read_trajectory(folder / TRAJECTORY_FILE)
-    metrics = json.loads((folder / METRICS_FILE).read_text(encoding="utf-8"))
+    metrics = read_metrics(folder / METRICS_FILE)
     info = {
         "solver": metrics.get("solver", ""),
         "total_time_s": metrics.get("total_time_s", 0.0),

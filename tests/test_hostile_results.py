@@ -265,3 +265,52 @@ def test_unknown_keys_of_a_study_file_are_refused(tmp_path: Path, edit: Any, key
     assert line.startswith(f"{path}:")
     assert f": {key}: " in line
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------ rmpc plot / rmpc report table
+
+def _bomb(path: Path) -> None:
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"] + [
+        f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 9)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+RUN_CASES: dict[str, tuple[Callable[[Path], None], str, bool]] = {
+    # name: (corrupt the run folder, fragment of the line, refused by report table too)
+    "52 MB line in trajectory.csv": (
+        _append("trajectory.csv", SECRET * 8_700_000 + "\n"), "not CSV (field larger", False),
+    "field over 131072 chars in trajectory.csv": (
+        _long_field("trajectory.csv"), "trajectory.csv: line 2: not CSV (field larger", False),
+    "text in a number column": (
+        _set_cells("trajectory.csv", x=SECRET), "trajectory.csv: line 2: x: not a number",
+        False),
+    "NaN in a count column": (
+        _set_cells("trajectory.csv", step="NaN"),
+        "trajectory.csv: line 2: step: not a whole number", False),
+    "trajectory.csv without t": (
+        _drop_column("trajectory.csv", "t"), "trajectory.csv has no column 't'", False),
+    "trajectory.csv not UTF-8": (
+        lambda f: (f / "trajectory.csv").write_bytes(b"\xff" + SECRET.encode()),
+        "trajectory.csv: not UTF-8 text (byte 0)", False),
+    "metrics.json nested 100000 deep": (
+        lambda f: (f / "metrics.json").write_text("[" * 100_000 + "]" * 100_000),
+        "metrics.json: not JSON", True),
+    "metrics.json a list": (
+        lambda f: (f / "metrics.json").write_text("[1, 2]"), "metrics.json: not a JSON mapping",
+        True),
+    "spec.yaml an alias bomb": (
+        lambda f: _bomb(f / "spec.yaml"), f"more than {limits.MAX_YAML_NODES} YAML nodes", True),
+}
+
+
+@pytest.mark.parametrize("case", list(RUN_CASES))
+def test_plot_and_report_table_refuse_a_corrupt_run_folder(study_folder: Path, tmp_path: Path,
+                                                           case: str) -> None:
+    corrupt, fragment, table_too = RUN_CASES[case]
+    run = tmp_path / "run"
+    shutil.copytree(next(p for p in study_folder.iterdir() if p.is_dir()), run)
+    corrupt(run)
+    assert fragment in refused("plot", str(run)), case
+    assert not (run / "figures").exists()
+    if table_too:
+        assert fragment in refused("report", "table", str(run))
