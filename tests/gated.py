@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -45,6 +46,10 @@ def started(gate: Path) -> list[Path]:
 
 def main(argv: list[str]) -> None:
     gate, allow, rest = Path(argv[0]), int(argv[1]), argv[2:]
+    # Ctrl-C as at a terminal, whatever this process inherited: a test suite started in the
+    # background by a non-interactive shell runs with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler, so the test's SIGINT would never stop the sweep
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     install(gate, allow)
     from rmpc_cli.cli import app
 

@@ -286,7 +286,8 @@ def _wait_for(condition: Any, what: str, timeout: float = 120.0) -> None:
         time.sleep(0.02)
 
 
-def _gated_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, Path]:
+def _gated_sweep(tmp_path: Path, ignore_sigint: bool = False
+                 ) -> tuple[subprocess.Popen[str], Path, Path]:
     """A two-worker ``rmpc sweep`` whose every run blocks at a gate (:mod:`tests.gated`).
 
     Returns the process, the gate folder and the results root once both workers are inside
@@ -301,7 +302,10 @@ def _gated_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, Path]:
            "--no-plots", "--out", str(out)]
     # output to files, not pipes: workers that outlive the sweep would hold a pipe open
     with (tmp_path / "stdout").open("w") as so, (tmp_path / "stderr").open("w") as se:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=so, stderr=se, text=True)
+        # ignore_sigint: start it as a background job of a non-interactive shell would
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=so, stderr=se, text=True,
+                                preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+                                if ignore_sigint else None)
     try:
         _wait_for(lambda: proc.poll() is not None
                   or len({f.name.split("-")[1] for f in gated.started(gate)}) >= 2,
@@ -315,8 +319,12 @@ def _gated_sweep(tmp_path: Path) -> tuple[subprocess.Popen[str], Path, Path]:
 
 
 @pytest.mark.skipif(not LINUX, reason="reads /proc")
-def test_ctrl_c_stops_a_two_worker_sweep_and_its_workers(tmp_path: Path) -> None:
-    proc, _, out = _gated_sweep(tmp_path)
+@pytest.mark.parametrize("ignore_sigint", [False, True])
+def test_ctrl_c_stops_a_two_worker_sweep_and_its_workers(tmp_path: Path,
+                                                         ignore_sigint: bool) -> None:
+    """Also when the suite itself runs with SIGINT ignored (started with ``&`` by a script):
+    the gated CLI restores Ctrl-C as at a terminal, so the test does not hang then."""
+    proc, _, out = _gated_sweep(tmp_path, ignore_sigint)
     try:
         workers = _children(proc.pid)
         assert len(workers) >= 2, "the workers are not children of the sweep"
