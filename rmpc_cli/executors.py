@@ -270,12 +270,18 @@ class Executor:
             pool, self._pool = self._pool, None
             if cancel:
                 processes = list((getattr(pool, "_processes", None) or {}).values())
+                manager = getattr(pool, "_executor_manager_thread", None)  # shutdown drops it
                 pool.shutdown(wait=False, cancel_futures=True)
                 for proc in processes:
                     if proc.is_alive():
                         proc.terminate()
                 for proc in processes:
                     proc.join(timeout=5)
+                # Let the pool's manager thread finish now: at interpreter exit CPython 3.11
+                # wakes it without its lock and can write to the pipe it is closing ("Exception
+                # ignored ... Bad file descriptor" on stderr after Ctrl-C, docs/processes.md).
+                if manager is not None:
+                    manager.join(timeout=5)
             else:
                 pool.shutdown(wait=True)
         if self._client is not None:

@@ -461,3 +461,25 @@ def test_fork_server_workers_die_when_the_parent_is_killed(tmp_path: Path) -> No
         for w in workers:
             if _alive(w):
                 os.kill(w, signal.SIGKILL)
+
+
+def test_a_cancelled_pool_has_no_manager_thread_left() -> None:
+    """Leaving the executor early (Ctrl-C) ends the pool's manager thread before returning:
+    one still running at interpreter exit races CPython 3.11's exit hook on its wakeup pipe
+    ("Exception ignored ... Bad file descriptor" after the interrupted line)."""
+    ex = Executor(2)
+    manager: threading.Thread | None = None
+
+    def interrupted_run() -> None:
+        nonlocal manager
+        with ex:
+            pool = ex._start_pool(2)
+            futures = [pool.submit(time.sleep, 60) for _ in range(2)]
+            manager = pool._executor_manager_thread  # type: ignore[attr-defined]
+            _wait_for(lambda: all(f.running() for f in futures), "both workers to start")
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        interrupted_run()
+    assert manager is not None
+    assert not manager.is_alive()
