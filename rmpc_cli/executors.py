@@ -39,6 +39,7 @@ from types import TracebackType
 from typing import Any
 
 from rmpc_cli.errors import UserError
+from rmpc_cli.limits import MAX_WORKERS_PER_CORE, WATCHDOG_PERIOD_S
 from rmpc_cli.run import Run
 
 #: tracking metrics that must be finite for a run with status ``ok``
@@ -102,11 +103,6 @@ def compute(task: Task) -> TaskResult:
         return TaskResult(task.index, error=f"{type(exc).__name__}: {text}".rstrip(": "))
 
 
-#: ``--workers`` may be at most this many times the machine's cores (:func:`max_workers`):
-#: more processes than that only contend for the cores and memory
-MAX_WORKERS_PER_CORE = 4
-#: how often (s) a worker without ``prctl`` checks that its parent is still alive
-WATCHDOG_PERIOD_S = 0.5
 #: ``prctl`` option: the signal the kernel sends a process when its parent dies (Linux)
 _PR_SET_PDEATHSIG = 1
 
@@ -291,12 +287,18 @@ class Executor:
             pool, self._pool = self._pool, None
             if cancel:
                 processes = list((getattr(pool, "_processes", None) or {}).values())
+                manager = getattr(pool, "_executor_manager_thread", None)  # shutdown drops it
                 pool.shutdown(wait=False, cancel_futures=True)
                 for proc in processes:
                     if proc.is_alive():
                         proc.terminate()
                 for proc in processes:
                     proc.join(timeout=5)
+                # Let the pool's manager thread finish now: at interpreter exit CPython 3.11
+                # wakes it without its lock and can write to the pipe it is closing ("Exception
+                # ignored ... Bad file descriptor" on stderr after Ctrl-C, docs/processes.md).
+                if manager is not None:
+                    manager.join(timeout=5)
             else:
                 pool.shutdown(wait=True)
         if self._client is not None:
