@@ -35,6 +35,12 @@ out = Console()
 err = Console(stderr=True)
 
 DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks for errors.")]
+RESULTS_DIR = Path("results")
+OutDirOpt = Annotated[Path, typer.Option("--out", help="Results root folder.")]
+SchedulerOpt = Annotated[str | None, typer.Option(
+    "--scheduler", help="Dask scheduler address (tcp://host:8786); needs rmpc[dask].")]
+ResumeOpt = Annotated[bool, typer.Option(
+    "--resume", help="Skip runs whose folder is complete with the same resolved spec.")]
 AllowDirOpt = Annotated[list[Path] | None, typer.Option(
     "--allow-dir", help="Also allow data files a spec names (reference.file) under this folder "
                         "(repeatable; default: the spec's folder and the current folder).")]
@@ -142,7 +148,7 @@ def run(
     spec: Annotated[Path, typer.Argument(help="Experiment spec (YAML).")],
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="Override a dotted key, e.g. --set controller.alpha=3 (repeatable).")] = None,
-    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    out_dir: OutDirOpt = RESULTS_DIR,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the figures.")] = False,
     pdf: Annotated[bool, typer.Option("--pdf", help="Also write PDF figures.")] = False,
     allow_dir: AllowDirOpt = None,
@@ -334,13 +340,9 @@ def sweep(
         "--values", help="Values, once per PARAM in order: 0.5,1,2.8 | a:b (integers) | "
                          "a:b:n (n evenly spaced). Default: the spec's sweep: block.")] = None,
     workers: WorkersOpt = None,
-    scheduler: Annotated[str | None, typer.Option(
-        "--scheduler", help="Dask scheduler address (tcp://host:8786); needs rmpc[dask].")
-    ] = None,
-    resume: Annotated[bool, typer.Option(
-        "--resume", help="Skip runs whose folder is complete with the same resolved spec.")
-    ] = False,
-    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    scheduler: SchedulerOpt = None,
+    resume: ResumeOpt = False,
+    out_dir: OutDirOpt = RESULTS_DIR,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip all figures.")] = False,
     max_runs: MaxRunsOpt = None,
     allow_dir: AllowDirOpt = None,
@@ -447,7 +449,7 @@ def report_table(
 def reproduce(
     quick: Annotated[bool, typer.Option(
         "--quick", help="Cap every duration at 5 s (for CI; numbers not comparable).")] = False,
-    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    out_dir: OutDirOpt = RESULTS_DIR,
     workers: WorkersOpt = None,
     allow_dir: AllowDirOpt = None,
     debug: DebugOpt = False,
@@ -502,13 +504,9 @@ def study(
         "--seeds", min=1, help="Seeds per grid point (default: each file's study.seeds).")
     ] = None,
     workers: WorkersOpt = None,
-    scheduler: Annotated[str | None, typer.Option(
-        "--scheduler", help="Dask scheduler address (tcp://host:8786); needs rmpc[dask].")
-    ] = None,
-    resume: Annotated[bool, typer.Option(
-        "--resume", help="Skip runs whose folder is complete with the same resolved spec.")
-    ] = False,
-    out_dir: Annotated[Path, typer.Option("--out", help="Results root folder.")] = Path("results"),
+    scheduler: SchedulerOpt = None,
+    resume: ResumeOpt = False,
+    out_dir: OutDirOpt = RESULTS_DIR,
     make_report: Annotated[bool, typer.Option(
         "--report/--no-report", help="Write <out>/robustness/ when the runs are done.")] = True,
     max_runs: MaxRunsOpt = None,
