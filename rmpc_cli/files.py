@@ -17,7 +17,7 @@ import stat
 from collections.abc import Sequence
 from pathlib import Path
 
-from rmpc_cli.limits import FORBIDDEN_ROOTS, MAX_ECHO_CHARS
+from rmpc_cli.limits import FORBIDDEN_ROOTS, MAX_ECHO_CHARS, PLAIN_FILE_ROOTS
 
 
 class FileProblem(Exception):
@@ -45,8 +45,14 @@ def one_line(text: str, limit: int | None = None) -> str:
     return text
 
 
-def _forbidden(real: Path) -> bool:
-    return any(real == Path(root) or real.is_relative_to(root) for root in FORBIDDEN_ROOTS)
+def _under(real: Path, roots: Sequence[str]) -> bool:
+    return any(real == Path(root) or real.is_relative_to(root) for root in roots)
+
+
+def forbidden(real: Path) -> bool:
+    """Whether the resolved path ``real`` lies where no file is read (``/proc``, ``/sys``,
+    ``/dev``), tmpfs folders such as ``/dev/shm`` excepted (docs/limits.md)."""
+    return _under(real, FORBIDDEN_ROOTS) and not _under(real, PLAIN_FILE_ROOTS)
 
 
 def _real(path: Path) -> Path:
@@ -74,7 +80,7 @@ def read_bounded(path: Path, limit: int) -> bytes:
         raise FileProblem("is a folder, not a file")
     if not stat.S_ISREG(info.st_mode):
         raise FileProblem("not a regular file (FIFOs, devices and sockets are refused)")
-    if _forbidden(_real(path)):
+    if forbidden(_real(path)):
         raise FileProblem(f"files under {', '.join(FORBIDDEN_ROOTS)} are refused")
     if info.st_size > limit:
         raise FileProblem(f"{info.st_size} bytes is over the limit of {limit} bytes")

@@ -76,6 +76,8 @@ WATCHDOG_PERIOD_S = 0.5
 
 #: Folders under which no file is ever read (kernel pseudo-files and devices).
 FORBIDDEN_ROOTS = ("/proc", "/sys", "/dev")
+#: Folders under FORBIDDEN_ROOTS that hold plain files (tmpfs): results may live there.
+PLAIN_FILE_ROOTS = ("/dev/shm",)
 
 #: Name -> (value, what it bounds), for ``rmpc list`` and the docs.
 TABLE: dict[str, tuple[object, str]] = {

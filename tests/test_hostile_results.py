@@ -314,3 +314,14 @@ def test_plot_and_report_table_refuse_a_corrupt_run_folder(study_folder: Path, t
     assert not (run / "figures").exists()
     if table_too:
         assert fragment in refused("report", "table", str(run))
+
+
+def test_tmpfs_under_dev_holds_plain_files_but_devices_and_kernel_files_are_refused() -> None:
+    """A results folder in /dev/shm is read back (a sweep's summary.csv there once failed
+    with exit 1); /dev devices and /proc, /sys pseudo-files stay refused."""
+    from rmpc_cli.files import forbidden
+
+    assert not forbidden(Path("/dev/shm/results/x/summary.csv"))
+    assert not forbidden(Path("/tmp/results/summary.csv"))
+    for path in ("/dev/zero", "/dev", "/proc/self/environ", "/sys/kernel/x", "/dev/shmx/a"):
+        assert forbidden(Path(path)), path
