@@ -32,7 +32,7 @@ from rmpc_cli.errors import UserError
 from rmpc_cli.files import FileProblem, read_csv
 from rmpc_cli.limits import MAX_RESULT_FILE_BYTES
 from rmpc_cli.results import METRICS_FILE, SPEC_FILE, find_runs, read_metrics
-from rmpc_cli.spec import parse_yaml, read_spec_text
+from rmpc_cli.spec import read_spec_file
 
 #: the paper's Table 2 as printed: model -> (SSD m^2, time/iteration s, total s)
 PAPER_TABLE2: dict[str, dict[str, float]] = {
@@ -132,7 +132,7 @@ def collect(roots: Sequence[Path]) -> list[Record]:
             metrics = read_metrics(folder / METRICS_FILE)
         except ValueError as exc:
             raise UserError(f"{folder}: cannot read the run: {exc}") from None
-        spec = parse_yaml(read_spec_text(folder / SPEC_FILE), str(folder / SPEC_FILE))
+        spec = read_spec_file(folder / SPEC_FILE)
         if not isinstance(metrics, dict) or not isinstance(spec, dict):
             raise UserError(f"{folder}: metrics.json or spec.yaml is not a mapping")
         name = str(spec.get("name", folder.parent.name))

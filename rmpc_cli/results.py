@@ -32,7 +32,7 @@ from rmpc_cli.run import (
     TRAJECTORY_COLUMNS,
     Run,
 )
-from rmpc_cli.spec import dump_yaml, parse_yaml, read_spec_text
+from rmpc_cli.spec import dump_yaml, read_spec_file
 
 SPEC_FILE = "spec.yaml"
 TRAJECTORY_FILE = "trajectory.csv"
@@ -259,7 +259,7 @@ def read_run(folder: Path) -> Run:
     ValueError
         ``trajectory.csv`` or ``metrics.json`` is not what rmpc writes.
     """
-    spec = parse_yaml(read_spec_text(folder / SPEC_FILE), str(folder / SPEC_FILE))
+    spec = read_spec_file(folder / SPEC_FILE)
     data = read_trajectory(folder / TRAJECTORY_FILE)
     metrics = read_metrics(folder / METRICS_FILE)
     info = {

@@ -26,7 +26,7 @@ from rmpc_cli.errors import UserError
 from rmpc_cli.files import FileProblem, read_text, short
 from rmpc_cli.limits import MAX_RESULT_FILE_BYTES
 from rmpc_cli.results import FIGURES_DIR, SPEC_FILE, atomic_write_text
-from rmpc_cli.spec import parse_yaml, read_spec_text
+from rmpc_cli.spec import read_spec_file
 
 #: summary.csv columns naming the controller, in order of preference
 CONTROLLER_COLUMNS = ("controller", "model", "controller.model")
@@ -144,7 +144,7 @@ def _single_controller(folder: Path, rows: list[dict[str, str]]) -> str:
         run_id = row.get("run_id", "")
         spec = folder / run_id / SPEC_FILE
         if run_id and "/" not in run_id and spec.is_file():
-            data = parse_yaml(read_spec_text(spec), str(spec))
+            data = read_spec_file(spec)
             controller = data.get("controller")
             return str(controller.get("model", "?")) if isinstance(controller, dict) else "?"
     return "?"

@@ -609,10 +609,10 @@ def read_spec_text(path: Path) -> str:
         raise SpecError(f"{path}: cannot read: not UTF-8 text (byte {exc.start})") from None
 
 
-def read_spec_file(path: Path) -> tuple[dict[str, Any], str]:
-    """Read and parse a spec file, returning ``(mapping, text)``."""
-    text = read_spec_text(path)
-    return parse_yaml(text, str(path)), text
+def read_spec_file(path: Path) -> dict[str, Any]:
+    """The mapping of the spec file ``path``, read bounded (:func:`read_spec_text`) and parsed
+    safely (:func:`parse_yaml`)."""
+    return parse_yaml(read_spec_text(path), str(path))
 
 
 def parse_override(item: str) -> tuple[str, Any]:
