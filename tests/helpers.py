@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import typer.testing
 import yaml
 from typer.testing import CliRunner, Result
 
@@ -78,6 +79,24 @@ def write_spec(folder: Path, spec: str | dict[str, Any], name: str = "spec.yaml"
                     encoding="utf-8")
     return path
 
+
+def _command_once(build: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """``typer.testing``'s command builder, with :data:`rmpc_cli.cli.app`'s command built
+    once: Typer rebuilds it from the functions' signatures on every ``invoke`` (~14 ms here,
+    paid thousands of times by the suite), where a real ``rmpc`` process builds it once."""
+    built: list[Any] = []
+
+    def get(app_: Any) -> Any:
+        if app_ is not app:
+            return build(app_)
+        if not built:
+            built.append(build(app_))
+        return built[0]
+
+    return get
+
+
+typer.testing._get_command = _command_once(typer.testing._get_command)  # type: ignore[attr-defined]
 
 #: the suite's one CLI runner (stdout and stderr apart, as a terminal shows them)
 runner = CliRunner()

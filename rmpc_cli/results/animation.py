@@ -211,9 +211,14 @@ def write_animation(run: Run, reference: Reference, out: Path, fps: int,
     temp = out.with_name(f".{out.stem}.partial{os.getpid()}{out.suffix}")
     try:
         with writer.saving(fig, str(temp), dpi=80):
-            for k in steps:
+            for i, k in enumerate(steps):
                 draw(k)
                 writer.grab_frame()
+                if i == 0:
+                    # the layout of the first frame holds for all: re-solving it each frame
+                    # cost ~2/3 of a frame's time and made the axes jitter as tick labels
+                    # changed width
+                    fig.set_layout_engine("none")
         temp.replace(out)
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -23,7 +23,10 @@ import pytest
 from rmpc_cli.config import limits
 from rmpc_cli.results.run import TRAJECTORY_COLUMNS
 
-SLACK = 1 << 20  # the reader's own constant costs (the header, buffers)
+SLACK = 1 << 18  # the reader's own constant costs (the header, buffers: ~95 kB measured)
+#: rows of the hostile files: large enough that SLACK is at most ~the file's size (the
+#: per-byte cost has settled by then), small enough that tracing stays quick
+ROWS = 4000
 
 
 def _trajectory(rows: int, cell: Callable[[random.Random], str]) -> str:
@@ -70,10 +73,10 @@ def test_rmpcs_own_trajectory_costs_less_than_its_size(tmp_path: Path) -> None:
     from rmpc_cli.results.store import read_trajectory
 
     path = tmp_path / "trajectory.csv"
-    path.write_text(_trajectory(8000, lambda r: repr(r.gauss(0.0, 3.0))), encoding="utf-8")
+    path.write_text(_trajectory(ROWS, lambda r: repr(r.gauss(0.0, 3.0))), encoding="utf-8")
     size = path.stat().st_size
     peak, data = _peak(lambda: read_trajectory(path))
-    assert len(data["x"]) == 8000
+    assert len(data["x"]) == ROWS
     assert peak <= size + SLACK, peak / size
 
 
@@ -93,7 +96,7 @@ def test_any_results_file_costs_at_most_the_stated_multiple(
     from rmpc_cli.results.store import read_trajectory
 
     path = tmp_path / ("trajectory.csv" if kind.startswith("trajectory") else "summary.csv")
-    path.write_text(make(20000), encoding="utf-8")
+    path.write_text(make(ROWS), encoding="utf-8")
     size = path.stat().st_size
     if path.name == "trajectory.csv":
         peak, result = _peak(lambda: read_trajectory(path))
