@@ -14,7 +14,9 @@ file. ``python -m pytest -m "not integration"`` is the inner loop.
 
 from __future__ import annotations
 
+import _posixsubprocess
 import os
+import subprocess
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -65,8 +67,57 @@ def reproduced(tmp_path_factory: pytest.TempPathFactory) -> Reproduced:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """A test of the session's reproduction is an integration test, and under xdist the
-    tests that share it run on one worker (``--dist loadgroup``), so it runs once."""
+    tests that share it run on one worker (``--dist loadgroup``), so it runs once. A ``slow``
+    test is an integration test too (``-m "not integration"`` replaces the default
+    ``-m "not slow"``, and the inner loop must still leave the long studies out)."""
     for item in items:
         if "reproduced" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.integration)
             item.add_marker(pytest.mark.xdist_group("reproduce"))
+        if item.get_closest_marker("slow") is not None:
+            item.add_marker(pytest.mark.integration)
+
+
+# ------------------------------------------- the inner loop starts no process
+
+class _Processes:
+    """Whether the running test may start a process: only an ``integration`` test may, so
+    ``-m "not integration"`` stays in-process (a test that forgets the mark fails, naming
+    it)."""
+
+    allowed = True
+    test = ""
+
+
+def _guarded(start: Any) -> Any:
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        if not _Processes.allowed:
+            raise AssertionError(f"{_Processes.test} starts a process: mark it "
+                                 "@pytest.mark.integration (tests/conftest.py)")
+        return start(*args, **kwargs)
+
+    return wrapped
+
+
+# matplotlib builds its font cache on first use with ``fc-list`` (a process): at collection
+import matplotlib.font_manager  # noqa: E402,F401  (isort: after the class it guards for)
+
+# every way a test starts a process ends in one of these: subprocess (its own binding of
+# fork_exec, or posix_spawn), multiprocessing (fork; forkserver and spawn by fork_exec),
+# concurrent.futures and dask's local cluster
+os.fork = _guarded(os.fork)
+os.posix_spawn = _guarded(os.posix_spawn)
+os.posix_spawnp = _guarded(os.posix_spawnp)
+_posixsubprocess.fork_exec = _guarded(_posixsubprocess.fork_exec)
+subprocess._fork_exec = _guarded(subprocess._fork_exec)  # type: ignore[attr-defined]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Any:
+    """Allow processes for the test (its setup, call and teardown) only with the mark."""
+    _Processes.allowed = item.get_closest_marker("integration") is not None
+    _Processes.test = item.nodeid
+    try:
+        yield
+    finally:
+        _Processes.allowed = True

@@ -143,6 +143,7 @@ def test_the_readme_is_a_landing_page() -> None:
         assert (REPO / link).exists(), link
 
 
+@pytest.mark.integration  # the pandas example runs in its own interpreter
 def test_the_readme_spec_and_pandas_example_run(tmp_path: Path,
                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     """The README's minimal spec validates and runs, and its sweep-and-pandas lines work

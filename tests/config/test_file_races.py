@@ -100,7 +100,7 @@ def test_a_swap_during_the_run_never_reaches_the_run_folder(work: Path,
     assert _copies(work / "out") == [POINTS]
 
 
-@pytest.mark.parametrize("workers", ["1", "2"])
+@pytest.mark.parametrize("workers", ["1", pytest.param("2", marks=pytest.mark.integration)])
 def test_a_swap_after_planning_a_sweep_never_reaches_its_runs(work: Path, workers: str,
                                                               monkeypatch: pytest.MonkeyPatch
                                                               ) -> None:

@@ -92,8 +92,8 @@ def study_file(tmp_path: Path) -> Path:
 
 def seed_sweep(spec: Path, out: Path, *extra: str) -> Path:
     result = runner.invoke(app, ["sweep", "noise", "seed", "--spec", str(spec), "--values",
-                                 "0.02,0.1", "--values", "0:4", "--no-plots", "--out",
-                                 str(out), *extra])
+                                 "0.02,0.1", "--values", "0:4", "--no-plots", "--workers", "1",
+                                 "--out", str(out), *extra])
     assert result.exit_code == 0, result.output
     return out / "tmc"
 
@@ -167,7 +167,8 @@ def test_a_sweep_without_seed_writes_no_aggregate(step_spec: Path, tmp_path: Pat
     exp = seed_sweep(step_spec, tmp_path / "out")
     assert (exp / "aggregate.csv").is_file()
     result = runner.invoke(app, ["sweep", "noise", "--spec", str(step_spec), "--values",
-                                 "0.02,0.1", "--no-plots", "--out", str(tmp_path / "out")])
+                                 "0.02,0.1", "--no-plots", "--workers", "1", "--out",
+                                 str(tmp_path / "out")])
     assert result.exit_code == 0, result.output
     assert not (exp / "aggregate.csv").exists(), "a stale aggregate would describe another grid"
 
@@ -715,8 +716,8 @@ def test_a_large_sweep_streams_without_a_table(step_spec: Path, tmp_path: Path,
     monkeypatch.setattr(cli, "SWEEP_ROWS_SHOWN", 3)
     exp = seed_sweep(step_spec, tmp_path / "out")
     result = runner.invoke(app, ["sweep", "noise", "seed", "--spec", str(step_spec), "--values",
-                                 "0.02,0.1", "--values", "0:4", "--no-plots", "--out",
-                                 str(tmp_path / "big")])
+                                 "0.02,0.1", "--values", "0:4", "--no-plots", "--workers", "1",
+                                 "--out", str(tmp_path / "big")])
     assert result.exit_code == 0, result.output
     assert "10 runs (no table or sweep figures above 3 runs)" in result.output
     big = tmp_path / "big" / "tmc"

@@ -435,20 +435,21 @@ def test_a_seed_sweep_without_a_random_source_is_warned_about(tmp_path: Path) ->
     spec = tmp_path / "s.yaml"
     spec.write_text(STEP, encoding="utf-8")
     result = runner.invoke(app, ["sweep", "noise", "seed", "--spec", str(spec), "--values",
-                                 "0.0,0.05", "--values", "0:3", "--no-plots", "--out",
-                                 str(tmp_path / "out")])
+                                 "0.0,0.05", "--values", "0:3", "--no-plots", "--workers", "1",
+                                 "--out", str(tmp_path / "out")])
     assert result.exit_code == 0, result.output
     assert ("tseed: no random source depends on the seed in 1 of 2 grid points" in
             result.output)
     assert "3 of its 8 runs repeat another run" in result.output
     only = runner.invoke(app, ["sweep", "seed", "--spec", str(spec), "--values", "0:1",
-                               "--no-plots", "--out", str(tmp_path / "out2")])
+                               "--no-plots", "--workers", "1", "--out", str(tmp_path / "out2")])
     assert "in 1 of 1 grid points" in only.output  # noise 0: the two seeds are one run
     assert "1 of its 2 runs repeat another run" in only.output
     noisy = tmp_path / "n.yaml"
     noisy.write_text(STEP + "disturbance: {slip_noise_std: 0.001}\n", encoding="utf-8")
     result = runner.invoke(app, ["sweep", "seed", "--spec", str(noisy), "--values", "0:1",
-                                 "--no-plots", "--out", str(tmp_path / "out3")])
+                                 "--no-plots", "--workers", "1", "--out",
+                                 str(tmp_path / "out3")])
     assert result.exit_code == 0, result.output
     assert "random source" not in result.output
 
