@@ -32,7 +32,14 @@ def _tag_name(tag: str) -> str:
     return "!!" + tag[len(prefix):] if tag.startswith(prefix) else tag
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
+#: The parser: libyaml's where PyYAML has it (its wheels do), 10-20x faster than PyYAML's
+#: pure-Python one on a spec; the construction (types, the checks below) stays PyYAML's safe
+#: constructor in Python either way, so both build the same values.
+_SafeLoader: Any = yaml.CSafeLoader if getattr(yaml, "__with_libyaml__", False) \
+    else yaml.SafeLoader
+
+
+class _UniqueKeyLoader(_SafeLoader):  # type: ignore[misc]
     """Safe loader that rejects duplicate mapping keys (PyYAML silently keeps the last) and
     turns a value its tag cannot build (``!!int 'abc'``) into an error naming the node."""
 
@@ -84,7 +91,7 @@ def _check_events(text: str, source: str) -> None:
     """Refuse nesting deeper than MAX_YAML_DEPTH or more than MAX_YAML_NODES nodes, from the
     parser's events (the parser does not recurse; composing a deep document would)."""
     depth = 0
-    for count, event in enumerate(yaml.parse(text, Loader=yaml.SafeLoader), start=1):
+    for count, event in enumerate(yaml.parse(text, Loader=_SafeLoader), start=1):
         if isinstance(event, yaml.CollectionStartEvent):
             depth += 1
             if depth > MAX_YAML_DEPTH:
@@ -180,6 +187,10 @@ def load_yaml(text: str, source: str) -> tuple[Any, dict[tuple[str, ...], int]]:
                         f"{exc.problem}") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
+        if "maximum nesting depth" in str(exc.problem):  # libyaml's own limit, scanning ahead
+            line = mark.line + 1 if mark else 0
+            raise SpecError(f"{source}:{line}: YAML error: nested deeper than "
+                            f"{MAX_YAML_DEPTH} levels (the limit)") from None
         where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark else source
         what = one_line(str(exc.problem or exc.context or "invalid YAML"), 4 * MAX_ECHO_CHARS)
         if "could not determine a constructor" in str(exc):

@@ -12,6 +12,7 @@ import re
 from pathlib import Path
 
 import pytest
+import yaml
 
 from rmpc_cli.cli import app
 from rmpc_cli.config import limits, registry
@@ -453,7 +454,9 @@ def test_control_characters_give_one_line(tmp_path: Path) -> None:
     spec = tmp_path / "nul.yaml"
     spec.write_bytes(b"name: t\x00\ncontroller: {model: weight_tuning}\n")
     [line] = run_refused(spec)
-    assert line == f"{spec}: YAML error: unacceptable character #x0000: special characters " \
+    # the wording is the parser's: libyaml's where PyYAML has it (rmpc_cli/config/yamlsafe.py)
+    kind = "control" if yaml.__with_libyaml__ else "special"
+    assert line == f"{spec}: YAML error: unacceptable character #x0000: {kind} characters " \
                    "are not allowed"
 
 
