@@ -188,8 +188,8 @@ def load_yaml(text: str, source: str) -> tuple[Any, dict[tuple[str, ...], int]]:
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         if "maximum nesting depth" in str(exc.problem):  # libyaml's own limit, scanning ahead
-            line = mark.line + 1 if mark else 0
-            raise SpecError(f"{source}:{line}: YAML error: nested deeper than "
+            at = mark.line + 1 if mark else 0
+            raise SpecError(f"{source}:{at}: YAML error: nested deeper than "
                             f"{MAX_YAML_DEPTH} levels (the limit)") from None
         where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark else source
         what = one_line(str(exc.problem or exc.context or "invalid YAML"), 4 * MAX_ECHO_CHARS)

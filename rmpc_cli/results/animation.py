@@ -16,7 +16,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,6 +123,35 @@ class Written:
     frames: int
 
 
+#: dots per inch of the frames
+DPI = 80
+
+
+def _hold_layout(fig: Figure) -> None:
+    """Keep the first frame's layout for every frame: solving it again each frame cost
+    two thirds of a frame's time and made the axes jitter as tick labels changed width."""
+    fig.set_layout_engine("none")
+
+
+def _write_gif(fig: Figure, canvas: FigureCanvasAgg, path: Path, fps: int,
+               steps: Sequence[int], draw: Callable[[int], None]) -> None:
+    """The frames drawn once each on the figure's Agg canvas and saved by Pillow as a
+    looping GIF (what matplotlib's ``PillowWriter`` writes, which draws every frame twice)."""
+    from PIL import Image
+
+    fig.set_dpi(DPI)
+    frames = []
+    for i, k in enumerate(steps):
+        draw(k)
+        canvas.draw()
+        frames.append(Image.frombuffer("RGBA", canvas.get_width_height(),
+                                       bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1))
+        if i == 0:
+            _hold_layout(fig)
+    frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:],
+                   duration=int(1000 / fps), loop=0)
+
+
 def write_animation(run: Run, reference: Reference, out: Path, fps: int,
                     predictions: np.ndarray | None = None, title: str = "") -> Written:
     """Animate ``run`` into ``out`` (.gif or .mp4, :func:`check_request` first).
@@ -156,7 +185,7 @@ def write_animation(run: Run, reference: Reference, out: Path, fps: int,
     x, y, psi, delta = (run.column(c) for c in ("x", "y", "psi", "delta"))
     veh = spec.vehicle
     fig = Figure(figsize=(7.5, 4.8), layout="constrained")
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     ax.set(xlabel="x [m]", ylabel="y [m]", title=title or run_title(run))
     ax.set_aspect("equal", adjustable="box")
@@ -203,22 +232,18 @@ def write_animation(run: Run, reference: Reference, out: Path, fps: int,
         clock.set_text(f"t = {k * ts:.2f} s   delta_f = {delta[k]:+.3f} rad   "
                        f"error = {run.column('error')[k]:+.3f} m")
 
-    writer: animation.AbstractMovieWriter
-    if out.suffix.lower() == ".gif":
-        writer = animation.PillowWriter(fps=fps)
-    else:
-        writer = animation.FFMpegWriter(fps=fps)
     temp = out.with_name(f".{out.stem}.partial{os.getpid()}{out.suffix}")
     try:
-        with writer.saving(fig, str(temp), dpi=80):
-            for i, k in enumerate(steps):
-                draw(k)
-                writer.grab_frame()
-                if i == 0:
-                    # the layout of the first frame holds for all: re-solving it each frame
-                    # cost ~2/3 of a frame's time and made the axes jitter as tick labels
-                    # changed width
-                    fig.set_layout_engine("none")
+        if out.suffix.lower() == ".gif":
+            _write_gif(fig, canvas, temp, fps, steps, draw)
+        else:
+            writer = animation.FFMpegWriter(fps=fps)
+            with writer.saving(fig, str(temp), dpi=DPI):
+                for i, k in enumerate(steps):
+                    draw(k)
+                    writer.grab_frame()
+                    if i == 0:
+                        _hold_layout(fig)
         temp.replace(out)
     finally:
         with contextlib.suppress(FileNotFoundError):
