@@ -25,6 +25,7 @@ from rmpc_cli.controllers.condensed import CondensedQP
 from rmpc_cli.controllers.lane import SoftLane, lateral_errors
 from rmpc_cli.controllers.qp import QPSolution
 from rmpc_cli.controllers.scenarios import ScenarioTree
+from rmpc_cli.controllers.treesplit import SplitMean
 from rmpc_cli.controllers.worst import WorstCase
 from rmpc_cli.model.plant import FloatArray
 
@@ -60,6 +61,10 @@ class TreeQP:
             n, st.beta_max, st.dbeta_max, st.lane, diff=tree.rate_rows,
             row_scale=np.repeat(tree.weights, st.p))
         self.worst = WorstCase(tree, st.beta_max, st.dbeta_max, st.lane)
+        #: the decomposition over the scenarios (mean, robust horizon 1, more than one
+        #: scenario; docs/multistage.md, section 3), None where the dense QP solves
+        self.split = SplitMean(tree, st.beta_max, st.dbeta_max) if (
+            objective == "mean" and tree.r == 1 and tree.S > 1 and tree.m > 1) else None
 
     def blocks(self, maps: list[tuple[FloatArray, FloatArray | None]], u_prev: float,
                ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -107,10 +112,17 @@ class TreeQP:
     def free_minimum(self, hess_s: FloatArray, grad_s: FloatArray,
                      u_prev: float) -> FloatArray | None:
         """The mean QP's minimizer without bounds when it keeps them (then it is the QP's
-        solution: the QP is convex), else None; by the tree's structure, not the n x n
-        matrix: each scenario's free moves are eliminated from its own block (batched
-        solves of (m - r) x (m - r) systems) and the shared moves solve their Schur
-        complement, O(S m^3) instead of DAQP's O(n^3) (docs/multistage.md, section 6)."""
+        solution: the QP is convex), else None (see :meth:`unbounded`)."""
+        return self.keeps_bounds(self.unbounded(hess_s, grad_s)[0], u_prev)
+
+    def unbounded(self, hess_s: FloatArray, grad_s: FloatArray,
+                  ) -> tuple[FloatArray | None, FloatArray | None]:
+        """The mean QP's minimizer without bounds (n,) and the Schur complement of the
+        shared moves (r, r) (the bound-free objective's Hessian in them), None when
+        singular; by the tree's structure, not the n x n matrix: each scenario's free moves
+        are eliminated from its own block (batched solves of (m - r) x (m - r) systems) and
+        the shared moves solve their Schur complement, O(S m^3) instead of DAQP's O(n^3)
+        (docs/multistage.md, section 6)."""
         tree = self.tree
         r, w = tree.r, tree.weights
         hw = hess_s * w[:, None, None]
@@ -124,20 +136,26 @@ class TreeQP:
             try:
                 sol = np.linalg.solve(c, rhs)                   # C^-1 [B', h]
             except np.linalg.LinAlgError:
-                return None
+                return None, None
             a = a - np.einsum("sij,sjk->ik", b, sol[:, :, :r])
             g = g - np.einsum("sij,sj->i", b, sol[:, :, r])
         try:
             shared = np.linalg.solve(a, -g)
         except np.linalg.LinAlgError:
-            return None
+            return None, None
         x = np.empty(tree.n)
         x[:r] = shared
         if r < tree.m:
             own = -(np.einsum("sij,j->si", sol[:, :, :r], shared) + sol[:, :, r])
             x[r:] = own.ravel()
+        return x, a
+
+    def keeps_bounds(self, x: FloatArray | None, u_prev: float) -> FloatArray | None:
+        """``x`` (n,) when it is finite and keeps the input and rate bounds, else None."""
+        if x is None:
+            return None
         st = self.qp.structure
-        rate = tree.rate_rows @ x
+        rate = self.tree.rate_rows @ x
         rate[0] -= u_prev
         if not (np.all(np.isfinite(x)) and float(np.max(np.abs(x))) <= st.beta_max
                 and float(np.max(np.abs(rate))) <= st.dbeta_max):
@@ -192,7 +210,17 @@ class TreeQP:
         errors (m) as maps of its moves, and ``bound`` (p,) the lane bound (m), with lane
         bounds."""
         slack = math.nan
-        free = self.free_minimum(hess_s, grad_s, u_prev) if self.tree.S > 1 else None
+        free = None
+        if self.tree.S > 1:
+            unbounded, schur = self.unbounded(hess_s, grad_s)
+            free = self.keeps_bounds(unbounded, u_prev)
+            if free is None and self.split is not None and bound is None \
+                    and unbounded is not None and schur is not None:
+                # robust horizon 1, mean, no lane: the scenarios' decomposition
+                split = self.split.solve(hess_s, grad_s, u_prev, float(unbounded[0]),
+                                         float(schur[0, 0]))
+                if split is not None:
+                    return QPSolution(split, "optimal", self.split.iterations)
         if free is not None and self.objective == "mean" and bound is None:
             return QPSolution(free, "optimal", 0, slack=slack)
         hess, grad = self.assemble(hess_s, grad_s)
