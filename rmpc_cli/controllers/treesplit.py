@@ -26,6 +26,7 @@ dense tree QP's O(n^3).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import daqp
 import numpy as np
@@ -41,11 +42,37 @@ _EQUALITY = 5
 TOLERANCE = 1e-13
 #: at most this many evaluations of ``F'`` (then the caller's dense solve)
 MAX_EVALUATIONS = 60
-#: a kink of ``F'`` is tested this far on each side of it, rad
-KINK_STEP = 1e-12
-#: DAQP's primal tolerance on the scenario QPs: far below KINK_STEP, so that the side of a
-#: kink a point lies on is the side its solution is on
+#: two pieces this close (rad) meet: the zero is between them
+JOIN_TOL = 1e-13
+#: DAQP's primal tolerance on the scenario QPs (its default, 1e-6, would let a point's
+#: solution sit on the wrong side of a piece's end)
 PRIMAL_TOL = 1e-14
+
+
+@dataclass
+class _Point:
+    """One evaluation of ``F'`` at the first move ``u`` (rad): every scenario's solution
+    ``U`` (S, m), multipliers ``lam`` (S, 2m - 1), their derivatives in ``u`` on the
+    scenario's piece ``dU``, ``dlam`` and the piece's ends ``lo``, ``hi`` (S,); ``g =
+    F'(u)``, ``slope = F''`` on the common piece ``[left, right]`` (F' is linear there)."""
+
+    u: float
+    U: FloatArray
+    lam: FloatArray
+    dU: FloatArray
+    dlam: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    g: float
+    slope: float
+    left: float
+    right: float
+
+    def moves_at(self, u: float) -> FloatArray:
+        """Every scenario's moves (S, m) at a first move ``u`` inside ``[left, right]``."""
+        out: FloatArray = self.U + self.dU * (u - self.u)
+        out[:, 0] = u
+        return out
 
 
 class SplitMean:
@@ -63,53 +90,123 @@ class SplitMean:
         if tree.r != 1:
             raise ValueError("the decomposition needs robust horizon 1")
         m = tree.m
+        q = 2 * m - 1
         self.tree = tree
         self.beta_max, self.dbeta_max = beta_max, dbeta_max
         # each scenario's rows: its moves' box (the first pinned), the rates of moves 1..m-1
         self._rows = (np.eye(m) - np.eye(m, k=-1))[1:]
+        self._all_rows = np.vstack([np.eye(m), self._rows])   # (q, m), box rows first
         self._up = np.concatenate([np.full(m, beta_max), np.full(m - 1, dbeta_max)])
         self._lo = -self._up
-        self._sense = np.zeros(2 * m - 1, dtype=np.int32)
+        self._sense = np.zeros(q, dtype=np.int32)
         self._sense[0] = _EQUALITY
-        #: evaluations of ``F'`` and DAQP iterations of the last solve
+        self._rhs = np.zeros(m + q)
+        self._rhs[m] = 1.0  # d(pin row)/du = 1, every other active row keeps its bound
+        #: evaluations of ``F'``, scenario QPs solved by DAQP, DAQP iterations (last solve)
         self.evaluations = 0
+        self.solves = 0
         self.iterations = 0
 
-    def derivative(self, u0: float, hess: FloatArray,
-                   grad: FloatArray) -> tuple[float, FloatArray] | None:
-        """``F'(u0)`` and every scenario's moves (S, m) at the first move ``u0`` (rad), from
-        the scenario blocks ``hess`` (S, m, m) and ``grad`` (S, m); None when DAQP fails."""
+    def evaluate(self, u: float, hess: FloatArray, grad: FloatArray,
+                 known: list[_Point]) -> _Point | None:
+        """``F'`` at the first move ``u`` (rad) from the scenario blocks ``hess`` (S, m, m)
+        and ``grad`` (S, m): a scenario whose piece at a ``known`` point covers ``u`` is
+        that piece's affine map there (exact: its active rows and signs hold), every other
+        one solved by DAQP and its piece found (:meth:`pieces`); None when DAQP fails."""
         tree = self.tree
-        up, lo, rows, sense = self._up, self._lo, self._rows, self._sense
-        up[0] = lo[0] = u0
-        moves = np.empty((tree.S, tree.m))
-        pinned = np.empty(tree.S)
+        S, m = tree.S, tree.m
+        q = 2 * m - 1
+        U = np.empty((S, m))
+        lam = np.empty((S, q))
+        dU = np.empty((S, m))
+        dlam = np.empty((S, q))
+        lo = np.empty(S)
+        hi = np.empty(S)
+        todo = np.ones(S, dtype=bool)
+        for pt in known:
+            take = todo & (pt.lo <= u) & (u <= pt.hi)
+            if take.any():
+                t = u - pt.u
+                U[take] = pt.U[take] + pt.dU[take] * t
+                lam[take] = pt.lam[take] + pt.dlam[take] * t
+                dU[take], dlam[take] = pt.dU[take], pt.dlam[take]
+                lo[take], hi[take] = pt.lo[take], pt.hi[take]
+                todo &= ~take
+        up, low, rows, sense = self._up, self._lo, self._rows, self._sense
+        up[0] = low[0] = u
+        index = np.flatnonzero(todo)
         iters = 0
-        for s in range(tree.S):
+        for s in index:
             try:
-                x, _, flag, info = daqp.solve(hess[s], grad[s], rows, up, lo, sense,
+                x, _, flag, info = daqp.solve(hess[s], grad[s], rows, up, low, sense,
                                               primal_tol=PRIMAL_TOL)
             except (ValueError, ArithmeticError):
                 return None
             if flag not in _OK_FLAGS:
                 return None
-            moves[s] = x
-            pinned[s] = info["lam"][0]
+            U[s] = x
+            lam[s] = info["lam"]
             iters += int(info.get("iterations", 0))
+        U[:, 0] = u
+        if len(index):
+            found = self.pieces(u, hess[index], U[index], lam[index])
+            if found is None:
+                return None
+            dU[index], dlam[index], lo[index], hi[index] = found
         self.evaluations += 1
+        self.solves += len(index)
         self.iterations += iters
-        return -float(tree.weights @ pinned), moves
+        w = tree.weights
+        return _Point(u, U, lam, dU, dlam, lo, hi, g=-float(w @ lam[:, 0]),
+                      slope=-float(w @ dlam[:, 0]), left=float(lo.max()),
+                      right=float(hi.min()))
 
-    def kinks(self, lo: float, hi: float) -> list[float]:
-        """The first moves in ``[lo, hi]`` (rad) where ``F'`` may jump: ``+-(beta_max - k
-        dbeta_max)``, k = 0..m-1. Elsewhere every scenario's active rows are independent
-        (a row set is dependent only when a chain of active rates joins the pinned move to
-        an active box bound), so its multipliers are unique and ``V_s`` is differentiable."""
-        out = []
-        for k in range(self.tree.m):
-            edge = self.beta_max - k * self.dbeta_max
-            out += [v for v in (-edge, edge) if lo - KINK_STEP <= v <= hi + KINK_STEP]
-        return sorted(set(out))
+    def pieces(self, u: float, hess: FloatArray, U: FloatArray, lam: FloatArray,
+               ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None:
+        """Each scenario's piece at ``u``: with its active rows (nonzero multipliers, DAQP
+        keeps them independent) fixed, its solution and multipliers are affine in the
+        pinned move; their derivatives ``dU`` (k, m), ``dlam`` (k, 2m - 1) solve the
+        equality-constrained KKT system (batched), and the piece ends ``lo``, ``hi`` (k,)
+        where an inactive row reaches a bound or an active multiplier reaches 0."""
+        k, m = U.shape
+        q = lam.shape[1]
+        active = lam != 0.0
+        active[:, 0] = True
+        rows = self._all_rows[None] * active[:, :, None]          # (k, q, m)
+        kkt = np.zeros((k, m + q, m + q))
+        kkt[:, :m, :m] = hess
+        kkt[:, m:, :m] = rows
+        kkt[:, :m, m:] = rows.transpose(0, 2, 1)
+        diag = kkt[:, m:, m:].reshape(k, q * q)
+        diag[:, ::q + 1] = ~active                                 # lam_i = 0 if inactive
+        kkt[:, m:, m:] = diag.reshape(k, q, q)
+        try:
+            sol = np.linalg.solve(kkt, np.broadcast_to(self._rhs, (k, m + q))[..., None])
+        except np.linalg.LinAlgError:
+            return None
+        sol = sol[..., 0]
+        dU, dlam = sol[:, :m], sol[:, m:]
+        if not (np.all(np.isfinite(dU)) and np.all(np.isfinite(dlam))):
+            return None
+        value = U @ self._all_rows.T                               # (k, q)
+        rate = dU @ self._all_rows.T
+        up = np.maximum(self._up - value, 0.0)
+        down = np.maximum(value - self._lo, 0.0)
+        inf = np.inf
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # inactive rows: value + rate t within the bounds
+            t_hi = np.where(rate > 0.0, up / rate, np.where(rate < 0.0, down / -rate, inf))
+            t_lo = np.where(rate > 0.0, -down / rate, np.where(rate < 0.0, -up / -rate, -inf))
+            # active rows: lam + dlam t keeps the sign of lam
+            ratio = -lam / dlam
+            shrink = (lam * dlam) < 0.0
+            a_hi = np.where(shrink & (ratio >= 0.0), ratio, inf)
+            a_lo = np.where((lam * dlam > 0.0) & (ratio <= 0.0), ratio, -inf)
+        t_hi = np.where(active, a_hi, t_hi)
+        t_lo = np.where(active, a_lo, t_lo)
+        t_hi[:, 0] = inf
+        t_lo[:, 0] = -inf
+        return dU, dlam, u + t_lo.max(axis=1), u + t_hi.min(axis=1)
 
     def solve(self, hess: FloatArray, grad: FloatArray, u_prev: float, guess: float,
               curvature: float) -> FloatArray | None:
@@ -121,87 +218,67 @@ class SplitMean:
 
         The zero ``u*`` of ``F'`` is kept in a bracket ``[a, b]`` (``F'(a) < 0`` gives ``u* >=
         a`` whichever subgradient DAQP returns at a kink, ``F'(b) > 0`` gives ``u* <= b``).
-        Away from the :meth:`kinks` ``F'`` is continuous and piecewise linear (secant,
-        regula falsi, bisection); a kink inside the bracket is tested on both sides, ``k -+
-        KINK_STEP``, and is the zero when ``F'`` changes sign across it."""
-        self.evaluations = self.iterations = 0
+        Each point knows ``F'`` exactly on its common piece: when the zero of that line is
+        on it, it is ``u*``; when the pieces of ``a`` and ``b`` meet, ``u*`` is the zero of
+        one of their lines or the point where they meet (a jump of ``F'``). Otherwise the
+        next point is the Newton step of the last one, regula falsi or the midpoint."""
+        self.evaluations = self.solves = self.iterations = 0
         lo = max(-self.beta_max, u_prev - self.dbeta_max)
         hi = min(self.beta_max, u_prev + self.dbeta_max)
         if not (lo <= hi and curvature > 0.0 and math.isfinite(curvature)
                 and math.isfinite(guess)):
             return None
-        kinks = self.kinks(lo, hi)
-        c = min(max(guess, lo), hi)
-        found = self.derivative(c, hess, grad)
-        if found is None:
+        point = self.evaluate(min(max(guess, lo), hi), hess, grad, [])
+        if point is None:
             return None
-        g, moves = found
-        a = b = math.nan   # the bracket (nan: that side not known yet)
-        ga = gb = math.nan
-        best = (math.inf, c, moves)  # the bracket end of the smallest |F'|
-        prev_c = prev_g = math.nan
+        a: _Point | None = None   # F'(a.u) < 0
+        b: _Point | None = None   # F'(b.u) > 0
         width = hi - lo
         stalls = 0
         for _ in range(MAX_EVALUATIONS):
-            if abs(g) < best[0]:
-                best = (abs(g), c, moves)
-            # |u0 - u*| <= |g| / curvature for any subgradient g at u0 (F is strongly convex)
-            if abs(g) <= TOLERANCE * curvature:
-                return self._unknowns(c, moves)
+            u, g = point.u, point.g
+            if g == 0.0:
+                return self._unknowns(u, point.U)
             if g < 0.0:
-                a, ga = c, g
-                if c >= hi:
-                    return self._unknowns(c, moves)
+                a = point
+                if u >= hi:
+                    return self._unknowns(hi, point.U)
             else:
-                b, gb = c, g
-                if c <= lo:
-                    return self._unknowns(c, moves)
-            if math.isnan(a) or math.isnan(b):
-                # Newton with a lower bound of F'': it passes the zero (clipped to the ends)
-                new = min(max(c - g / curvature, lo), hi)
+                b = point
+                if u <= lo:
+                    return self._unknowns(lo, point.U)
+            for end in (a, b):
+                if end is None:
+                    continue
+                slope = max(end.slope, 0.0)
+                zero = end.u - end.g / slope if slope > 0.0 else (hi if end.g < 0 else lo)
+                zero = min(max(zero, lo), hi)
+                if end.left <= zero <= end.right:
+                    return self._unknowns(zero, end.moves_at(zero))
+            if a is not None and b is not None:
+                # F' < 0 on a's piece, > 0 on b's (neither line's zero is on its piece):
+                # u* is between them, so where they meet (F' jumps over 0 there)
+                if a.right >= b.left - JOIN_TOL or b.u - a.u <= JOIN_TOL:
+                    meet = min(max(0.5 * (a.right + b.left), a.u), b.u)
+                    return self._unknowns(meet, a.moves_at(min(meet, a.right)))
+                stalls = stalls + 1 if b.u - a.u > 0.5 * width else 0
+                width = min(width, b.u - a.u)
+                new = math.nan
+                if stalls < 3 and point.slope > 0.0:
+                    new = u - g / point.slope
+                if not a.u < new < b.u:
+                    new = a.u - a.g * (b.u - a.u) / (b.g - a.g)
+                    if not a.u < new < b.u or stalls >= 3:
+                        new = 0.5 * (a.u + b.u)
             else:
-                if b - a <= 2.5 * KINK_STEP:
-                    return self._unknowns(best[1], best[2])
-                stalls = stalls + 1 if b - a > 0.5 * width else 0
-                width = min(width, b - a)
-                new = self._proposal(a, b, ga, gb, c, g, prev_c, prev_g, stalls >= 3)
-                new = self._kink_side(new, a, b, kinks)
-            prev_c, prev_g = c, g
-            found = self.derivative(new, hess, grad)
+                slope = max(point.slope, curvature)
+                new = min(max(u - g / slope, lo), hi)
+            known = [pt for pt in (point, a, b) if pt is not None]
+            found = self.evaluate(new, hess, grad, known)
             if found is None:
                 return None
-            c = new
-            g, moves = found
+            point = found
         return None
-
-    @staticmethod
-    def _proposal(a: float, b: float, ga: float, gb: float, c: float, g: float,
-                  prev_c: float, prev_g: float, bisect: bool) -> float:
-        """The next point inside ``(a, b)``: the secant through the last two points, else
-        regula falsi, else (or when the bracket stalls) the midpoint."""
-        if not bisect:
-            if math.isfinite(prev_c) and prev_c != c and prev_g != g:
-                new = c - g * (c - prev_c) / (g - prev_g)
-                if a < new < b:
-                    return new
-            new = a - ga * (b - a) / (gb - ga)
-            if a < new < b:
-                return new
-        return 0.5 * (a + b)
-
-    @staticmethod
-    def _kink_side(new: float, a: float, b: float, kinks: list[float]) -> float:
-        """``new``, or the side of the kink inside ``(a, b)`` nearest it that the bracket
-        has not reached yet (``F'`` is continuous between the kinks only)."""
-        inside = [k for k in kinks if a < k < b
-                  and not (a >= k - KINK_STEP and b <= k + KINK_STEP)]
-        if not inside:
-            return new
-        k = min(inside, key=lambda v: abs(v - new))
-        left, right = k - KINK_STEP, k + KINK_STEP
-        if (new <= k and a < left) or not right < b:
-            return left
-        return right
 
     def _unknowns(self, u0: float, moves: FloatArray) -> FloatArray:
         """The tree's unknowns (n,): the shared move, then every scenario's free moves."""
