@@ -30,6 +30,9 @@ from rmpc_cli.controllers.worst import WorstCase
 from rmpc_cli.model.plant import FloatArray
 
 _OK_FLAGS = (1, 2)
+#: the decomposition over the scenarios solves the mean QP from this many scenarios on
+#: (below, DAQP on the dense tree QP is faster: measured, docs/multistage.md section 6)
+SPLIT_MIN_SCENARIOS = 16
 
 
 class TreeQP:
@@ -64,7 +67,8 @@ class TreeQP:
         #: the decomposition over the scenarios (mean, robust horizon 1, more than one
         #: scenario; docs/multistage.md, section 3), None where the dense QP solves
         self.split = SplitMean(tree, st.beta_max, st.dbeta_max) if (
-            objective == "mean" and tree.r == 1 and tree.S > 1 and tree.m > 1) else None
+            objective == "mean" and tree.r == 1 and tree.S >= SPLIT_MIN_SCENARIOS
+            and tree.m > 1) else None
 
     def blocks(self, maps: list[tuple[FloatArray, FloatArray | None]], u_prev: float,
                ) -> tuple[FloatArray, FloatArray, FloatArray]:

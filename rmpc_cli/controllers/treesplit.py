@@ -32,6 +32,8 @@ import daqp
 import numpy as np
 
 from rmpc_cli.controllers.scenarios import ScenarioTree
+from numpy.typing import NDArray
+
 from rmpc_cli.model.plant import FloatArray
 
 #: DAQP exit flags that mean a solution was found (1 optimal, 2 soft-optimal)
@@ -102,10 +104,15 @@ class SplitMean:
         self._sense[0] = _EQUALITY
         self._rhs = np.zeros(m + q)
         self._rhs[m] = 1.0  # d(pin row)/du = 1, every other active row keeps its bound
-        #: evaluations of ``F'``, scenario QPs solved by DAQP, DAQP iterations (last solve)
+        #: evaluations of ``F'``, scenario QPs solved by DAQP, scenario solutions from
+        #: the guessed active rows (or a known piece), DAQP iterations (last solve)
         self.evaluations = 0
         self.solves = 0
+        self.guesses = 0
         self.iterations = 0
+        #: every scenario's active rows at the last solution (S, 2m - 1): +1 at the upper
+        #: bound, -1 at the lower, 0 inactive; None before the first solve
+        self.guess: NDArray[np.int8] | None = None
 
     def evaluate(self, u: float, hess: FloatArray, grad: FloatArray,
                  known: list[_Point]) -> _Point | None:
@@ -134,6 +141,16 @@ class SplitMean:
                 todo &= ~take
         up, low, rows, sense = self._up, self._lo, self._rows, self._sense
         up[0] = low[0] = u
+        if self.guess is not None and todo.any():
+            # last solve's active rows: one batched KKT solve, kept where its signs and
+            # bounds hold (then it is the scenario's solution), else DAQP below
+            index = np.flatnonzero(todo)
+            found = self.guessed(u, hess[index], grad[index], self.guess[index])
+            if found is not None and found[1]:
+                ok, parts = found
+                keep = index[ok]
+                U[keep], lam[keep], dU[keep], dlam[keep], lo[keep], hi[keep] = parts
+                todo[keep] = False
         index = np.flatnonzero(todo)
         iters = 0
         for s in index:
@@ -155,11 +172,32 @@ class SplitMean:
             dU[index], dlam[index], lo[index], hi[index] = found
         self.evaluations += 1
         self.solves += len(index)
+        self.guesses += S - len(index)
         self.iterations += iters
         w = tree.weights
         return _Point(u, U, lam, dU, dlam, lo, hi, g=-float(w @ lam[:, 0]),
                       slope=-float(w @ dlam[:, 0]), left=float(lo.max()),
                       right=float(hi.min()))
+
+    def _kkt(self, hess: FloatArray, active: NDArray[np.bool_],
+             rhs: FloatArray) -> FloatArray | None:
+        """Solve every scenario's KKT system with its ``active`` rows (k, q) held (the
+        inactive rows' multipliers 0) for the right-hand sides ``rhs`` (k, m + q, c):
+        (k, m + q, c), None when singular."""
+        k, m = hess.shape[0], hess.shape[1]
+        q = active.shape[1]
+        rows = self._all_rows[None] * active[:, :, None]          # (k, q, m)
+        kkt = np.zeros((k, m + q, m + q))
+        kkt[:, :m, :m] = hess
+        kkt[:, m:, :m] = rows
+        kkt[:, :m, m:] = rows.transpose(0, 2, 1)
+        diag = kkt.reshape(k, (m + q) ** 2)
+        diag[:, m * (m + q + 1)::m + q + 1] = ~active              # lam_i = 0 if inactive
+        try:
+            sol: FloatArray = np.linalg.solve(kkt, rhs)
+        except np.linalg.LinAlgError:
+            return None
+        return sol if np.all(np.isfinite(sol)) else None
 
     def pieces(self, u: float, hess: FloatArray, U: FloatArray, lam: FloatArray,
                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None:
@@ -169,25 +207,19 @@ class SplitMean:
         equality-constrained KKT system (batched), and the piece ends ``lo``, ``hi`` (k,)
         where an inactive row reaches a bound or an active multiplier reaches 0."""
         k, m = U.shape
-        q = lam.shape[1]
         active = lam != 0.0
         active[:, 0] = True
-        rows = self._all_rows[None] * active[:, :, None]          # (k, q, m)
-        kkt = np.zeros((k, m + q, m + q))
-        kkt[:, :m, :m] = hess
-        kkt[:, m:, :m] = rows
-        kkt[:, :m, m:] = rows.transpose(0, 2, 1)
-        diag = kkt[:, m:, m:].reshape(k, q * q)
-        diag[:, ::q + 1] = ~active                                 # lam_i = 0 if inactive
-        kkt[:, m:, m:] = diag.reshape(k, q, q)
-        try:
-            sol = np.linalg.solve(kkt, np.broadcast_to(self._rhs, (k, m + q))[..., None])
-        except np.linalg.LinAlgError:
+        sol = self._kkt(hess, active, np.broadcast_to(self._rhs, (k, len(self._rhs)))[
+            ..., None])
+        if sol is None:
             return None
-        sol = sol[..., 0]
-        dU, dlam = sol[:, :m], sol[:, m:]
-        if not (np.all(np.isfinite(dU)) and np.all(np.isfinite(dlam))):
-            return None
+        dU, dlam = sol[:, :m, 0], sol[:, m:, 0]
+        lo, hi = self._ends(u, U, lam, dU, dlam, active)
+        return dU, dlam, lo, hi
+
+    def _ends(self, u: float, U: FloatArray, lam: FloatArray, dU: FloatArray,
+              dlam: FloatArray, active: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+        """The pieces' ends (k,) (rad) around ``u``."""
         value = U @ self._all_rows.T                               # (k, q)
         rate = dU @ self._all_rows.T
         up = np.maximum(self._up - value, 0.0)
@@ -199,14 +231,47 @@ class SplitMean:
             t_lo = np.where(rate > 0.0, -down / rate, np.where(rate < 0.0, -up / -rate, -inf))
             # active rows: lam + dlam t keeps the sign of lam
             ratio = -lam / dlam
-            shrink = (lam * dlam) < 0.0
-            a_hi = np.where(shrink & (ratio >= 0.0), ratio, inf)
+            a_hi = np.where((lam * dlam < 0.0) & (ratio >= 0.0), ratio, inf)
             a_lo = np.where((lam * dlam > 0.0) & (ratio <= 0.0), ratio, -inf)
         t_hi = np.where(active, a_hi, t_hi)
         t_lo = np.where(active, a_lo, t_lo)
         t_hi[:, 0] = inf
         t_lo[:, 0] = -inf
-        return dU, dlam, u + t_lo.max(axis=1), u + t_hi.min(axis=1)
+        return u + t_lo.max(axis=1), u + t_hi.min(axis=1)
+
+    def guessed(self, u: float, hess: FloatArray, grad: FloatArray, side: NDArray[np.int8],
+                ) -> tuple[NDArray[np.bool_], tuple[FloatArray, ...]] | None:
+        """Every scenario's solution at ``u`` from guessed active rows ``side`` (k, q)
+        (+1 upper, -1 lower, 0 inactive; the pin always held): which ones are solutions
+        (k,) (the inactive rows within their bounds, the active multipliers of the right
+        sign: the KKT conditions of a convex QP) and, for those, ``(U, lam, dU, dlam, lo,
+        hi)`` as :meth:`evaluate` keeps them."""
+        k, m = grad.shape
+        active = side != 0
+        active[:, 0] = True
+        bound = np.where(side > 0, self._up, self._lo)
+        bound[:, 0] = u
+        rhs = np.zeros((k, m + active.shape[1], 2))
+        rhs[:, :m, 0] = -grad
+        rhs[:, m:, 0] = bound * active
+        rhs[:, m, 1] = 1.0
+        sol = self._kkt(hess, active, rhs)
+        if sol is None:
+            return None
+        U, lam = sol[:, :m, 0], sol[:, m:, 0]
+        dU, dlam = sol[:, :m, 1], sol[:, m:, 1]
+        value = U @ self._all_rows.T
+        inside = (value <= self._up + PRIMAL_TOL) & (value >= self._lo - PRIMAL_TOL)
+        signs = lam * side >= 0.0
+        ok = np.where(active, signs, inside)
+        ok[:, 0] = True
+        good = ok.all(axis=1)
+        if not good.any():
+            return good, ()
+        U, lam, dU, dlam = U[good], lam[good], dU[good], dlam[good]
+        U[:, 0] = u
+        lo, hi = self._ends(u, U, lam, dU, dlam, active[good])
+        return good, (U, lam, dU, dlam, lo, hi)
 
     def solve(self, hess: FloatArray, grad: FloatArray, u_prev: float, guess: float,
               curvature: float) -> FloatArray | None:
@@ -222,7 +287,7 @@ class SplitMean:
         on it, it is ``u*``; when the pieces of ``a`` and ``b`` meet, ``u*`` is the zero of
         one of their lines or the point where they meet (a jump of ``F'``). Otherwise the
         next point is the Newton step of the last one, regula falsi or the midpoint."""
-        self.evaluations = self.solves = self.iterations = 0
+        self.evaluations = self.solves = self.guesses = self.iterations = 0
         lo = max(-self.beta_max, u_prev - self.dbeta_max)
         hi = min(self.beta_max, u_prev + self.dbeta_max)
         if not (lo <= hi and curvature > 0.0 and math.isfinite(curvature)
@@ -238,15 +303,15 @@ class SplitMean:
         for _ in range(MAX_EVALUATIONS):
             u, g = point.u, point.g
             if g == 0.0:
-                return self._unknowns(u, point.U)
+                return self._unknowns(u, point.U, point)
             if g < 0.0:
                 a = point
                 if u >= hi:
-                    return self._unknowns(hi, point.U)
+                    return self._unknowns(hi, point.U, point)
             else:
                 b = point
                 if u <= lo:
-                    return self._unknowns(lo, point.U)
+                    return self._unknowns(lo, point.U, point)
             for end in (a, b):
                 if end is None:
                     continue
@@ -254,13 +319,13 @@ class SplitMean:
                 zero = end.u - end.g / slope if slope > 0.0 else (hi if end.g < 0 else lo)
                 zero = min(max(zero, lo), hi)
                 if end.left <= zero <= end.right:
-                    return self._unknowns(zero, end.moves_at(zero))
+                    return self._unknowns(zero, end.moves_at(zero), end)
             if a is not None and b is not None:
                 # F' < 0 on a's piece, > 0 on b's (neither line's zero is on its piece):
                 # u* is between them, so where they meet (F' jumps over 0 there)
                 if a.right >= b.left - JOIN_TOL or b.u - a.u <= JOIN_TOL:
                     meet = min(max(0.5 * (a.right + b.left), a.u), b.u)
-                    return self._unknowns(meet, a.moves_at(min(meet, a.right)))
+                    return self._unknowns(meet, a.moves_at(min(meet, a.right)), a)
                 stalls = stalls + 1 if b.u - a.u > 0.5 * width else 0
                 width = min(width, b.u - a.u)
                 new = math.nan
@@ -280,8 +345,12 @@ class SplitMean:
             point = found
         return None
 
-    def _unknowns(self, u0: float, moves: FloatArray) -> FloatArray:
-        """The tree's unknowns (n,): the shared move, then every scenario's free moves."""
+    def _unknowns(self, u0: float, moves: FloatArray, point: _Point) -> FloatArray:
+        """The tree's unknowns (n,): the shared move, then every scenario's free moves (of
+        ``point``'s pieces, whose active rows are the next solve's guess)."""
+        side = np.sign(point.lam).astype(np.int8)
+        side[:, 0] = 1
+        self.guess = side
         x = np.empty(self.tree.n)
         x[0] = u0
         x[1:] = moves[:, 1:].ravel()
