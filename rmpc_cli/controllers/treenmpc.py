@@ -133,7 +133,7 @@ class TreeSQP:
         norm = math.inf
         slack = math.nan
         for it in range(1, self.max_iterations + 1):
-            sol = qp.solve_blocks(hess, grad, const, u_prev, emap, bound)
+            sol = qp.solve_blocks(hess, grad, const, u_prev, emap, bound, start=float(x[0]))
             qp_iters += sol.iterations
             new = sol.u
             if new is None or not np.all(np.isfinite(new)):

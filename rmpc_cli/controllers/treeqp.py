@@ -208,11 +208,14 @@ class TreeQP:
 
     def solve_blocks(self, hess_s: FloatArray, grad_s: FloatArray, const_s: FloatArray,
                      u_prev: float, emap: FloatArray | None = None,
-                     bound: FloatArray | None = None) -> QPSolution:
+                     bound: FloatArray | None = None, start: float | None = None,
+                     ) -> QPSolution:
         """The tree's QP from the scenario blocks: its ``u`` the tree's unknowns (n,),
         ``slack`` the largest lane slack (m). ``emap`` (S, p, m + 1): each scenario's lateral
         errors (m) as maps of its moves, and ``bound`` (p,) the lane bound (m), with lane
-        bounds."""
+        bounds. ``start``: a first guess of the shared move (rad) for the decomposition over
+        the scenarios (:class:`~rmpc_cli.controllers.treesplit.SplitMean`; default the
+        bound-free minimum's)."""
         slack = math.nan
         free = None
         if self.tree.S > 1:
@@ -221,8 +224,8 @@ class TreeQP:
             if free is None and self.split is not None and bound is None \
                     and unbounded is not None and schur is not None:
                 # robust horizon 1, mean, no lane: the scenarios' decomposition
-                split = self.split.solve(hess_s, grad_s, u_prev, float(unbounded[0]),
-                                         float(schur[0, 0]))
+                guess = float(unbounded[0]) if start is None else start
+                split = self.split.solve(hess_s, grad_s, u_prev, guess, float(schur[0, 0]))
                 if split is not None:
                     return QPSolution(split, "optimal", self.split.iterations)
         if free is not None and self.objective == "mean" and bound is None:

@@ -30,10 +30,9 @@ from dataclasses import dataclass
 
 import daqp
 import numpy as np
-
-from rmpc_cli.controllers.scenarios import ScenarioTree
 from numpy.typing import NDArray
 
+from rmpc_cli.controllers.scenarios import ScenarioTree
 from rmpc_cli.model.plant import FloatArray
 
 #: DAQP exit flags that mean a solution was found (1 optimal, 2 soft-optimal)
@@ -102,8 +101,6 @@ class SplitMean:
         self._lo = -self._up
         self._sense = np.zeros(q, dtype=np.int32)
         self._sense[0] = _EQUALITY
-        self._rhs = np.zeros(m + q)
-        self._rhs[m] = 1.0  # d(pin row)/du = 1, every other active row keeps its bound
         #: evaluations of ``F'``, scenario QPs solved by DAQP, scenario solutions from
         #: the guessed active rows (or a known piece), DAQP iterations (last solve)
         self.evaluations = 0
@@ -145,9 +142,9 @@ class SplitMean:
             # last solve's active rows: one batched KKT solve, kept where its signs and
             # bounds hold (then it is the scenario's solution), else DAQP below
             index = np.flatnonzero(todo)
-            found = self.guessed(u, hess[index], grad[index], self.guess[index])
-            if found is not None and found[1]:
-                ok, parts = found
+            guessed = self.guessed(u, index, self.guess[index])
+            if guessed is not None and guessed[1]:
+                ok, parts = guessed
                 keep = index[ok]
                 U[keep], lam[keep], dU[keep], dlam[keep], lo[keep], hi[keep] = parts
                 todo[keep] = False
@@ -166,10 +163,10 @@ class SplitMean:
             iters += int(info.get("iterations", 0))
         U[:, 0] = u
         if len(index):
-            found = self.pieces(u, hess[index], U[index], lam[index])
-            if found is None:
+            piece = self.pieces(u, index, U[index], lam[index])
+            if piece is None:
                 return None
-            dU[index], dlam[index], lo[index], hi[index] = found
+            dU[index], dlam[index], lo[index], hi[index] = piece
         self.evaluations += 1
         self.solves += len(index)
         self.guesses += S - len(index)
@@ -179,41 +176,54 @@ class SplitMean:
                       slope=-float(w @ dlam[:, 0]), left=float(lo.max()),
                       right=float(hi.min()))
 
-    def _kkt(self, hess: FloatArray, active: NDArray[np.bool_],
-             rhs: FloatArray) -> FloatArray | None:
-        """Solve every scenario's KKT system with its ``active`` rows (k, q) held (the
-        inactive rows' multipliers 0) for the right-hand sides ``rhs`` (k, m + q, c):
-        (k, m + q, c), None when singular."""
-        k, m = hess.shape[0], hess.shape[1]
-        q = active.shape[1]
-        rows = self._all_rows[None] * active[:, :, None]          # (k, q, m)
-        kkt = np.zeros((k, m + q, m + q))
-        kkt[:, :m, :m] = hess
-        kkt[:, m:, :m] = rows
-        kkt[:, :m, m:] = rows.transpose(0, 2, 1)
-        diag = kkt.reshape(k, (m + q) ** 2)
-        diag[:, m * (m + q + 1)::m + q + 1] = ~active              # lam_i = 0 if inactive
+    def prepare(self, hess: FloatArray, grad: FloatArray) -> bool:
+        """Factor the step's scenario blocks once for every KKT solve of :meth:`solve`:
+        ``H_s^-1 A'`` (S, m, q), ``H_s^-1 f_s`` (S, m), ``A H_s^-1 A'`` (S, q, q) and
+        ``A H_s^-1 f_s`` (S, q), ``A`` the rows (q, m); False when a block is singular."""
         try:
-            sol: FloatArray = np.linalg.solve(kkt, rhs)
+            inv = np.linalg.inv(hess)
+        except np.linalg.LinAlgError:
+            return False
+        rows = self._all_rows
+        self._hinv_rows = np.matmul(inv, rows.T)                     # (S, m, q)
+        self._hinv_grad = np.einsum("sij,sj->si", inv, grad)          # (S, m)
+        self._schur = np.matmul(rows, self._hinv_rows)                # (S, q, q)
+        self._rows_grad = self._hinv_grad @ rows.T                    # (S, q)
+        return bool(np.all(np.isfinite(self._schur)))
+
+    def _duals(self, index: NDArray[np.intp], active: NDArray[np.bool_],
+               rhs: FloatArray) -> FloatArray | None:
+        """The multipliers (k, q, c) of the scenarios ``index`` (k,) with their ``active``
+        rows (k, q) held and the others' multipliers 0: ``A_a H^-1 A_a' lam_a = rhs_a``
+        (the KKT system with ``U = -H^-1 (f + A' lam)`` eliminated; :meth:`prepare`),
+        None when singular."""
+        k, q = active.shape
+        both = active[:, :, None] & active[:, None, :]
+        mat = np.where(both, self._schur[index], 0.0)
+        mat.reshape(k, q * q)[:, ::q + 1] += ~active                 # lam_i = 0 if inactive
+        try:
+            sol: FloatArray = np.asarray(np.linalg.solve(mat, rhs), dtype=float)
         except np.linalg.LinAlgError:
             return None
         return sol if np.all(np.isfinite(sol)) else None
 
-    def pieces(self, u: float, hess: FloatArray, U: FloatArray, lam: FloatArray,
+    def pieces(self, u: float, index: NDArray[np.intp], U: FloatArray, lam: FloatArray,
                ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None:
-        """Each scenario's piece at ``u``: with its active rows (nonzero multipliers, DAQP
-        keeps them independent) fixed, its solution and multipliers are affine in the
-        pinned move; their derivatives ``dU`` (k, m), ``dlam`` (k, 2m - 1) solve the
+        """Each scenario's piece at ``u`` (the scenarios ``index``, their solutions ``U``
+        and multipliers ``lam``): with its active rows (nonzero multipliers, DAQP keeps
+        them independent) fixed, its solution and multipliers are affine in the pinned
+        move; their derivatives ``dU`` (k, m), ``dlam`` (k, 2m - 1) solve the
         equality-constrained KKT system (batched), and the piece ends ``lo``, ``hi`` (k,)
         where an inactive row reaches a bound or an active multiplier reaches 0."""
-        k, m = U.shape
         active = lam != 0.0
         active[:, 0] = True
-        sol = self._kkt(hess, active, np.broadcast_to(self._rhs, (k, len(self._rhs)))[
-            ..., None])
+        rhs = np.zeros((*active.shape, 1))
+        rhs[:, 0, 0] = -1.0  # the pinned row moves with u, the other active rows stay
+        sol = self._duals(index, active, rhs)
         if sol is None:
             return None
-        dU, dlam = sol[:, :m, 0], sol[:, m:, 0]
+        dlam = sol[:, :, 0]
+        dU = -np.einsum("sij,sj->si", self._hinv_rows[index], dlam)
         lo, hi = self._ends(u, U, lam, dU, dlam, active)
         return dU, dlam, lo, hi
 
@@ -239,36 +249,36 @@ class SplitMean:
         t_lo[:, 0] = -inf
         return u + t_lo.max(axis=1), u + t_hi.min(axis=1)
 
-    def guessed(self, u: float, hess: FloatArray, grad: FloatArray, side: NDArray[np.int8],
+    def guessed(self, u: float, index: NDArray[np.intp], side: NDArray[np.int8],
                 ) -> tuple[NDArray[np.bool_], tuple[FloatArray, ...]] | None:
-        """Every scenario's solution at ``u`` from guessed active rows ``side`` (k, q)
-        (+1 upper, -1 lower, 0 inactive; the pin always held): which ones are solutions
-        (k,) (the inactive rows within their bounds, the active multipliers of the right
-        sign: the KKT conditions of a convex QP) and, for those, ``(U, lam, dU, dlam, lo,
-        hi)`` as :meth:`evaluate` keeps them."""
-        k, m = grad.shape
+        """The solutions at ``u`` of the scenarios ``index`` (k,) from guessed active rows
+        ``side`` (k, q) (+1 upper, -1 lower, 0 inactive; the pin always held): which ones
+        are solutions (k,) (the inactive rows within their bounds, the active multipliers
+        of the right sign: the KKT conditions of a convex QP) and, for those, ``(U, lam,
+        dU, dlam, lo, hi)`` as :meth:`evaluate` keeps them."""
         active = side != 0
         active[:, 0] = True
         bound = np.where(side > 0, self._up, self._lo)
         bound[:, 0] = u
-        rhs = np.zeros((k, m + active.shape[1], 2))
-        rhs[:, :m, 0] = -grad
-        rhs[:, m:, 0] = bound * active
-        rhs[:, m, 1] = 1.0
-        sol = self._kkt(hess, active, rhs)
+        rhs = np.zeros((*active.shape, 2))
+        rhs[:, :, 0] = np.where(active, -self._rows_grad[index] - bound, 0.0)
+        rhs[:, 0, 1] = -1.0
+        sol = self._duals(index, active, rhs)
         if sol is None:
             return None
-        U, lam = sol[:, :m, 0], sol[:, m:, 0]
-        dU, dlam = sol[:, :m, 1], sol[:, m:, 1]
+        hr = self._hinv_rows[index]
+        lam, dlam = sol[:, :, 0], sol[:, :, 1]
+        U = -self._hinv_grad[index] - np.einsum("sij,sj->si", hr, lam)
         value = U @ self._all_rows.T
         inside = (value <= self._up + PRIMAL_TOL) & (value >= self._lo - PRIMAL_TOL)
         signs = lam * side >= 0.0
         ok = np.where(active, signs, inside)
         ok[:, 0] = True
-        good = ok.all(axis=1)
+        good: NDArray[np.bool_] = np.asarray(ok.all(axis=1), dtype=bool)
         if not good.any():
             return good, ()
-        U, lam, dU, dlam = U[good], lam[good], dU[good], dlam[good]
+        U, lam, dlam = U[good], lam[good], dlam[good]
+        dU = -np.einsum("sij,sj->si", hr[good], dlam)
         U[:, 0] = u
         lo, hi = self._ends(u, U, lam, dU, dlam, active[good])
         return good, (U, lam, dU, dlam, lo, hi)
@@ -288,10 +298,11 @@ class SplitMean:
         one of their lines or the point where they meet (a jump of ``F'``). Otherwise the
         next point is the Newton step of the last one, regula falsi or the midpoint."""
         self.evaluations = self.solves = self.guesses = self.iterations = 0
+        hess, grad = np.ascontiguousarray(hess), np.ascontiguousarray(grad)  # for DAQP
         lo = max(-self.beta_max, u_prev - self.dbeta_max)
         hi = min(self.beta_max, u_prev + self.dbeta_max)
         if not (lo <= hi and curvature > 0.0 and math.isfinite(curvature)
-                and math.isfinite(guess)):
+                and math.isfinite(guess)) or not self.prepare(hess, grad):
             return None
         point = self.evaluate(min(max(guess, lo), hi), hess, grad, [])
         if point is None:
