@@ -110,6 +110,7 @@ class SplitMean:
         #: every scenario's active rows at the last solution (S, 2m - 1): +1 at the upper
         #: bound, -1 at the lower, 0 inactive; None before the first solve
         self.guess: NDArray[np.int8] | None = None
+        self._u_prev = math.nan
 
     def evaluate(self, u: float, hess: FloatArray, grad: FloatArray,
                  known: list[_Point]) -> _Point | None:
@@ -138,9 +139,10 @@ class SplitMean:
                 todo &= ~take
         up, low, rows, sense = self._up, self._lo, self._rows, self._sense
         up[0] = low[0] = u
-        if self.guess is not None and todo.any():
-            # last solve's active rows: one batched KKT solve, kept where its signs and
-            # bounds hold (then it is the scenario's solution), else DAQP below
+        if self.guess is not None and not known:
+            # the last solve's active rows (the same step: the SQP's previous QP): one
+            # batched KKT solve, kept where its signs and bounds hold (then it is the
+            # scenario's solution), else DAQP below
             index = np.flatnonzero(todo)
             guessed = self.guessed(u, index, self.guess[index])
             if guessed is not None and guessed[1]:
@@ -298,6 +300,9 @@ class SplitMean:
         one of their lines or the point where they meet (a jump of ``F'``). Otherwise the
         next point is the Newton step of the last one, regula falsi or the midpoint."""
         self.evaluations = self.solves = self.guesses = self.iterations = 0
+        if u_prev != self._u_prev:  # a new step: the last active rows tell little
+            self.guess = None
+            self._u_prev = u_prev
         hess, grad = np.ascontiguousarray(hess), np.ascontiguousarray(grad)  # for DAQP
         lo = max(-self.beta_max, u_prev - self.dbeta_max)
         hi = min(self.beta_max, u_prev + self.dbeta_max)
