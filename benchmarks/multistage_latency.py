@@ -5,7 +5,8 @@ the tree's QP build and its DAQP solves) at p = 20, m = 5, ts 0.05 on the double
 under noise 0.05, for S = 1, 3, 9, 27, 81 scenarios of ``position`` (both linearizations)
 and ``nmpc`` (SQP), against the nominal controller measured in the same run, with the
 issue's targets: S = 9 at most 12x the nominal step and at most 360 us, S = 81 below 5 ms.
-A second table says where the time goes (the share of each stage, S = 9 and 81). Every
+A second table says where the time goes (the share of each stage, S = 9 and 81, and inside
+the mean QP's decomposition over the scenarios where it runs, S >= 16). Every
 controller runs the same steps; timings are wall clock on a shared machine, the CPU time per
 step is printed beside them.
 
@@ -24,11 +25,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import daqp
 import numpy as np
 
 from rmpc_cli.config.loading import validate_data
 from rmpc_cli.controllers import multistage as ms
-from rmpc_cli.controllers import treeqp, treeresiduals, worst
+from rmpc_cli.controllers import treeqp, treeresiduals, treesplit, worst
 from rmpc_cli.execution.experiment import resolve
 from rmpc_cli.loop.simulate import simulate
 
@@ -100,9 +102,33 @@ class Stages:
         self._undo.clear()
 
 
-def where(controller: dict[str, Any], count: int, duration: float) -> dict[str, float]:
-    """The share (%) of each stage of the step, and 'other' (the Python in between)."""
+class TimedDAQP:
+    """Stands in for the ``daqp`` module inside :mod:`treesplit`: times its solves."""
+
+    def __init__(self, total: dict[str, float], label: str) -> None:
+        self._total, self._label = total, label
+
+    def solve(self, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return daqp.solve(*args, **kwargs)
+        finally:
+            self._total[self._label] += time.perf_counter() - t0
+
+
+def where(controller: dict[str, Any], count: int, duration: float,
+          ) -> tuple[dict[str, float], dict[str, float]]:
+    """The share (%) of each stage of the step, and 'other' (the Python in between); and
+    the shares inside the decomposed mean QP (:class:`treesplit.SplitMean`) when it ran."""
     st = Stages()
+    inner = Stages()
+    inner.wrap(treesplit.SplitMean, "prepare", "H_s^-1 and Schur complements")
+    inner.wrap(treesplit.SplitMean, "_duals", "pieces: KKT solves (batched)")
+    inner.wrap(treesplit.SplitMean, "_ends", "pieces: their ends (batched)")
+    label = "DAQP, one scenario QP at a time"
+    treesplit.daqp = TimedDAQP(inner.total, label)  # type: ignore[assignment]
+    inner._undo.append(lambda: setattr(treesplit, "daqp", daqp))
+    st.wrap(treesplit.SplitMean, "solve", "decomposed mean QP (treesplit)")
     st.wrap(treeresiduals.TreeResiduals, "maps_at", "maps (batched residuals)")
     st.wrap(ms.MultiStagePosition, "scenario_maps", "maps (kernels, per scenario)")
     st.wrap(treeqp.TreeQP, "stacked_blocks", "blocks H_s, f_s")
@@ -121,10 +147,16 @@ def where(controller: dict[str, Any], count: int, duration: float) -> dict[str, 
         run = simulate(resolved.spec, resolved.reference)
     finally:
         st.undo()
+        inner.undo()
     step_total = float(np.sum(run.column("solve_time_s")))
     shares = {k: 100.0 * v / step_total for k, v in st.total.items() if v > 0}
     shares["other (Python glue, copies)"] = max(100.0 - sum(shares.values()), 0.0)
-    return shares
+    split_total = st.total.get("decomposed mean QP (treesplit)", 0.0)
+    parts: dict[str, float] = {}
+    if split_total > 0:
+        parts = {k: 100.0 * v / split_total for k, v in inner.total.items() if v > 0}
+        parts["other (bookkeeping, the search)"] = max(100.0 - sum(parts.values()), 0.0)
+    return shares, parts
 
 
 def main() -> None:
@@ -173,10 +205,14 @@ def main() -> None:
     print("# where the time goes (share of the summed step time, %)")
     for label in ("position/current", "position/trajectory", "nmpc/sqp"):
         for count in (9, 81):
-            shares = where(CONTROLLERS[label], count, min(duration, 4.0))
+            shares, parts = where(CONTROLLERS[label], count, min(duration, 4.0))
             text = ", ".join(f"{k} {v:.0f}" for k, v in sorted(shares.items(),
                                                                key=lambda kv: -kv[1]))
             print(f"- {label}, S = {count}: {text}")
+            if parts:
+                text = ", ".join(f"{k} {v:.0f}" for k, v in sorted(parts.items(),
+                                                                   key=lambda kv: -kv[1]))
+                print(f"  - inside the decomposed mean QP: {text}")
     print()
     print("targets:", "all met" if not failures else "MISSED: " + ", ".join(failures))
 

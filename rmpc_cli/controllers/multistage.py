@@ -26,7 +26,7 @@ import numpy as np
 
 from rmpc_cli.controllers.base import STATUS_FAILED, HorizonController, StepResult, local_state
 from rmpc_cli.controllers.condensed import CondensedQP
-from rmpc_cli.controllers.kernels import PositionKernel
+from rmpc_cli.controllers.kernels import PositionKernel, normal_offset
 from rmpc_cli.controllers.position import PositionMPC
 from rmpc_cli.controllers.qp import QPData, QPSolution
 from rmpc_cli.controllers.scenarios import Scenario, ScenarioTree, SteeringMap
@@ -35,7 +35,7 @@ from rmpc_cli.controllers.treeqp import TreeQP
 from rmpc_cli.controllers.treeresiduals import TreeResiduals
 from rmpc_cli.errors import SpecError
 from rmpc_cli.model.plant import FloatArray
-from rmpc_cli.references.base import Window
+from rmpc_cli.references.base import Window, unwrap_near
 
 
 class TreeController(HorizonController):
@@ -218,8 +218,12 @@ class MultiStagePosition(TreeController, PositionMPC):
                   ) -> list[tuple[FloatArray, FloatArray | None]] | FloatArray:
         """The step's error maps of every scenario: along its plan, batched
         (:class:`~rmpc_cli.controllers.treenmpc.TreeResiduals` at its shifted plan: the same
-        linearization), or at the measured state by the kernels (:meth:`scenario_maps`)."""
+        linearization), or at the measured state, batched (:meth:`point_maps`; one
+        scenario: by the kernel, :meth:`scenario_maps`)."""
         if self.linearize != "trajectory":
+            assert self.tree is not None
+            if self.tree.S > 1:
+                return self.point_maps(measured, window, solver)
             return self.scenario_maps(measured, window, solver)
         res = self._residuals
         if res is None or res.lat_scale != solver.lat_scale:
@@ -231,6 +235,63 @@ class MultiStagePosition(TreeController, PositionMPC):
         plans = self.scenario_plans()
         shift = np.minimum(np.arange(self.m) + 1, self.m - 1)
         return res.maps_at(plans[:, shift] if self.tree_plan is not None else plans)
+
+    def point_maps(self, measured: FloatArray, window: Window, solver: CondensedQP,
+                   ) -> FloatArray:
+        """Every scenario's scaled error maps (S, p or 2p, m + 1), linearized at the measured
+        state and the last input (``linearize: current``), in a few batched operations:
+        :meth:`PositionKernel.point_maps` for every scenario at once. Scenario s's model
+        input deviates from its value at the last input by ``dw_i = g_s' (u_i - u_prev)``
+        (``g_s`` its steering map, the identity at the nominal l_r), so with ``base = [-u_prev,
+        M]`` (M the blocking map) its maps are ``g_s'`` times the kernel's maps of ``base``
+        at its own ``kr_s``, speed ratio and linearization input ``g_s(u_prev) + o_s + d``."""
+        tree = self.tree
+        assert tree is not None
+        hz = self._hz
+        p = self.p
+        u_prev = self.u_prev
+        tv = self.ts * self.bike.speed
+        lat_scale, head_scale = solver.lat_scale, solver.head_scale
+        ratio = self._speeds * self.speed_ratio                          # (S,)
+        kr = np.array([tv / b.lr for b in self._bikes]) * ratio          # (S,)
+        gain = np.array([1.0 if g.identity else float(g.slope(np.array(u_prev)))
+                         for g in self._steer])                          # g_s' (S,)
+        mapped = np.array([u_prev if g.identity else float(g(np.array(u_prev)))
+                           for g in self._steer])
+        u_lin = mapped + self._offsets + self.slip_bias                  # (S,)
+        base = hz.augmented(hz.blocking)
+        base[:, 0] = -u_prev
+        strict = np.dot(hz.strict, base)                                 # (p, m + 1)
+        tvl = hz.lower * (tv * lat_scale)
+        b = kr * np.cos(u_lin)                                           # (S,)
+        rise = hz.steps * (kr * np.sin(u_lin))[:, None]                  # (S, p + 1)
+        psi0 = float(measured[2])
+        th = window.headings
+        dh = (psi0 + u_lin)[:, None] - th                                # (S, p)
+        # phi = g' (b strict + base), its free column plus the rise; lat = tvl phi
+        lat_base = np.dot(tvl, base)
+        lat_strict = np.dot(tvl, strict)
+        rows = 2 * p if head_scale > 0 else p
+        out = np.empty((tree.S, rows, self.m + 1))
+        lat = out[:, :p]
+        np.multiply((gain * b)[:, None, None], lat_strict, out=lat)
+        lat += gain[:, None, None] * lat_base
+        lat[:, :, 0] += np.dot(rise[:, :-1], tvl.T)
+        lat *= (ratio[:, None] * np.cos(dh))[:, :, None]
+        off, _, _ = normal_offset(window, measured)
+        off *= lat_scale
+        lat[:, :, 0] += off + (ratio[:, None] * (hz.count * (tv * lat_scale))) * np.sin(dh)
+        if head_scale > 0:
+            # head = g' b (strict + base), its free column the free headings minus the
+            # reference headings
+            head = out[:, p:]
+            np.multiply((gain * b)[:, None, None], strict + base, out=head)
+            free = rise[:, 1:] + psi0
+            if self.heading_bias:
+                free = free + self.heading_bias
+            head[:, :, 0] += free - unwrap_near(th, psi0)
+            head *= head_scale
+        return out
 
     def scenario_maps(self, measured: FloatArray, window: Window,
                       solver: CondensedQP) -> list[tuple[FloatArray, FloatArray | None]]:

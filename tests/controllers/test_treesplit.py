@@ -244,3 +244,40 @@ def test_d_split_forced_on_nine_scenarios_equals_cvxpy(monkeypatch: pytest.Monke
     assert rec.rate_active >= 10
     assert rec.worst_plan <= 1e-6
     assert rec.worst_move <= 1e-6
+
+
+# ------------------------- (e) position/current: every scenario's maps at once
+
+@pytest.mark.parametrize("model", [["input", "speed"], ["output", "speed"]])
+def test_e_batched_point_maps_equal_the_kernels(model: list[str]) -> None:
+    """``linearize: current`` with 18 scenarios (l_r, speed and slip offsets; the filter's
+    slip or heading bias and speed estimate on, a heading weight): at every step the batched
+    maps (:meth:`MultiStagePosition.point_maps`) equal the per-scenario kernels'
+    (:meth:`MultiStagePosition.scenario_maps`) to 1e-13 relative."""
+    resolved = resolved_spec({
+        "model": "position", "linearize": "current", "weights": {"heading": 0.5},
+        "robust": {"lr_scale": [0.8, 1.0, 1.2], "speed_scale": [0.9, 1.0, 1.1],
+                   "slip_offset": [-0.01, 0.0]}},
+        {"shape": "double_lane_change"}, 3.0, disturbance={"output_noise_std": 0.05, "seed": 3},
+        plant={"lr_scale": 1.2}, estimator={"type": "kalman", "disturbance_model": model})
+    ctrl = build_controller(resolved.spec)
+    assert isinstance(ctrl, MultiStagePosition)
+    worst, steps, biased = 0.0, 0, 0
+
+    def both(measured: FloatArray, window: Any, solver: Any) -> Any:
+        nonlocal worst, steps, biased
+        batched = ctrl.point_maps(measured, window, solver)
+        each = np.stack([np.vstack([lat, head]) for lat, head in
+                         ctrl.scenario_maps(measured, window, solver)])
+        assert batched.shape == each.shape
+        worst = max(worst, float(np.max(np.abs(batched - each)) / np.max(np.abs(each))))
+        steps += 1
+        biased += bool(ctrl.slip_bias or ctrl.heading_bias)
+        return batched
+
+    ctrl.step_maps = both  # type: ignore[method-assign]
+    run = simulate(resolved.spec, resolved.reference, controller=ctrl)
+    assert run.info["run_status"] == "ok"
+    assert steps == 60
+    assert biased >= 50
+    assert worst <= 1e-13
