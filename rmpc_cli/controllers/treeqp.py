@@ -218,6 +218,12 @@ class TreeQP:
         bound-free minimum's)."""
         slack = math.nan
         free = None
+        if self.split is not None and bound is None and start is not None:
+            # robust horizon 1, mean, no lane, a first guess: the scenarios' decomposition
+            # (it finds the bound-free minimum too, when that keeps the bounds)
+            split = self.split.solve(hess_s, grad_s, u_prev, start, 0.0)
+            if split is not None:
+                return QPSolution(split, "optimal", self.split.iterations)
         if self.tree.S > 1:
             unbounded, schur = self.unbounded(hess_s, grad_s)
             free = self.keeps_bounds(unbounded, u_prev)

@@ -289,9 +289,9 @@ class SplitMean:
               curvature: float) -> FloatArray | None:
         """The tree's unknowns (n,) of the mean QP from the scenario blocks ``hess`` (S, m,
         m), ``grad`` (S, m), the last input ``u_prev`` (rad), a first guess of the shared
-        move ``guess`` (rad: the bound-free minimum's) and ``curvature`` (> 0, the bound-free
-        ``F''``, a lower bound of ``F''``); None when a solve fails or the search does not
-        settle (then the dense QP decides).
+        move ``guess`` (rad) and ``curvature`` (the bound-free ``F''``, a lower bound of
+        ``F''``, or 0 when not known); None when a solve fails or the search does not settle
+        (then the dense QP decides).
 
         The zero ``u*`` of ``F'`` is kept in a bracket ``[a, b]`` (``F'(a) < 0`` gives ``u* >=
         a`` whichever subgradient DAQP returns at a kink, ``F'(b) > 0`` gives ``u* <= b``).
@@ -306,7 +306,7 @@ class SplitMean:
         hess, grad = np.ascontiguousarray(hess), np.ascontiguousarray(grad)  # for DAQP
         lo = max(-self.beta_max, u_prev - self.dbeta_max)
         hi = min(self.beta_max, u_prev + self.dbeta_max)
-        if not (lo <= hi and curvature > 0.0 and math.isfinite(curvature)
+        if not (lo <= hi and curvature >= 0.0 and math.isfinite(curvature)
                 and math.isfinite(guess)) or not self.prepare(hess, grad):
             return None
         point = self.evaluate(min(max(guess, lo), hi), hess, grad, [])
@@ -352,7 +352,11 @@ class SplitMean:
                     if not a.u < new < b.u or stalls >= 3:
                         new = 0.5 * (a.u + b.u)
             else:
+                # one side known: Newton, on at least the bound-free curvature when given
+                # (a lower bound of F'': the step then passes the zero)
                 slope = max(point.slope, curvature)
+                if not slope > 0.0:
+                    return None
                 new = min(max(u - g / slope, lo), hi)
             known = [pt for pt in (point, a, b) if pt is not None]
             found = self.evaluate(new, hess, grad, known)
