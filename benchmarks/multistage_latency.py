@@ -131,6 +131,7 @@ def where(controller: dict[str, Any], count: int, duration: float,
     st.wrap(treesplit.SplitMean, "solve", "decomposed mean QP (treesplit)")
     st.wrap(treeresiduals.TreeResiduals, "maps_at", "maps (batched residuals)")
     st.wrap(ms.MultiStagePosition, "scenario_maps", "maps (kernels, per scenario)")
+    st.wrap(ms.MultiStagePosition, "point_maps", "maps (batched, at the measured state)")
     st.wrap(treeqp.TreeQP, "stacked_blocks", "blocks H_s, f_s")
     st.wrap(treeqp.TreeQP, "blocks", "blocks H_s, f_s")
     st.wrap(treeqp.TreeQP, "assemble", "assemble H, f")

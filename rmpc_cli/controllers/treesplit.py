@@ -101,6 +101,8 @@ class SplitMean:
         self._lo = -self._up
         self._sense = np.zeros(q, dtype=np.int32)
         self._sense[0] = _EQUALITY
+        self._prepare_rhs = np.empty((tree.S, m, q + 1))
+        self._prepare_rhs[:, :, :q] = self._all_rows.T
         #: evaluations of ``F'``, scenario QPs solved by DAQP, scenario solutions from
         #: the guessed active rows (or a known piece), DAQP iterations (last solve)
         self.evaluations = 0
@@ -152,17 +154,19 @@ class SplitMean:
                 todo[keep] = False
         index = np.flatnonzero(todo)
         iters = 0
-        for s in index:
+        solve = daqp.solve
+        hs, gs = self._hess_rows, self._grad_rows  # the step's blocks, one list entry each
+        for s in index.tolist():
             try:
-                x, _, flag, info = daqp.solve(hess[s], grad[s], rows, up, low, sense,
-                                              primal_tol=PRIMAL_TOL)
+                x, _, flag, info = solve(hs[s], gs[s], rows, up, low, sense,
+                                         primal_tol=PRIMAL_TOL)
             except (ValueError, ArithmeticError):
                 return None
             if flag not in _OK_FLAGS:
                 return None
             U[s] = x
             lam[s] = info["lam"]
-            iters += int(info.get("iterations", 0))
+            iters += info["iterations"]
         U[:, 0] = u
         if len(index):
             piece = self.pieces(u, index, U[index], lam[index])
@@ -182,16 +186,20 @@ class SplitMean:
         """Factor the step's scenario blocks once for every KKT solve of :meth:`solve`:
         ``H_s^-1 A'`` (S, m, q), ``H_s^-1 f_s`` (S, m), ``A H_s^-1 A'`` (S, q, q) and
         ``A H_s^-1 f_s`` (S, q), ``A`` the rows (q, m); False when a block is singular."""
+        self._hess_rows, self._grad_rows = list(hess), list(grad)
+        rows = self._all_rows
+        rhs = self._prepare_rhs
+        rhs[:, :, -1] = grad
         try:
-            inv = np.linalg.inv(hess)
+            sol = np.linalg.solve(hess, rhs)                          # H^-1 [A', f]
         except np.linalg.LinAlgError:
             return False
-        rows = self._all_rows
-        self._hinv_rows = np.matmul(inv, rows.T)                     # (S, m, q)
-        self._hinv_grad = np.einsum("sij,sj->si", inv, grad)          # (S, m)
-        self._schur = np.matmul(rows, self._hinv_rows)                # (S, q, q)
-        self._rows_grad = self._hinv_grad @ rows.T                    # (S, q)
-        return bool(np.all(np.isfinite(self._schur)))
+        self._hinv_rows = sol[:, :, :-1]                              # (S, m, q)
+        self._hinv_grad = sol[:, :, -1]                               # (S, m)
+        both = np.matmul(rows, sol)                                   # A H^-1 [A', f]
+        self._schur = both[:, :, :-1]                                 # (S, q, q)
+        self._rows_grad = both[:, :, -1]                              # (S, q)
+        return bool(np.all(np.isfinite(both)))
 
     def _duals(self, index: NDArray[np.intp], active: NDArray[np.bool_],
                rhs: FloatArray) -> FloatArray | None:
@@ -231,25 +239,24 @@ class SplitMean:
 
     def _ends(self, u: float, U: FloatArray, lam: FloatArray, dU: FloatArray,
               dlam: FloatArray, active: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
-        """The pieces' ends (k,) (rad) around ``u``."""
+        """The pieces' ends (k,) (rad) around ``u``: an inactive row ``v + r t`` reaches a
+        bound at ``t = (bound - v) / r`` (a row past it by round-off: at once), an active
+        multiplier ``lam + dlam t`` reaches 0 at ``-lam / dlam``; the nearest on either side
+        (the pinned row's never)."""
         value = U @ self._all_rows.T                               # (k, q)
         rate = dU @ self._all_rows.T
-        up = np.maximum(self._up - value, 0.0)
-        down = np.maximum(value - self._lo, 0.0)
-        inf = np.inf
+        room_up = np.maximum(self._up - value, 0.0)                # >= 0
+        room_lo = np.minimum(self._lo - value, 0.0)                # <= 0
+        rising = rate > 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            # inactive rows: value + rate t within the bounds
-            t_hi = np.where(rate > 0.0, up / rate, np.where(rate < 0.0, down / -rate, inf))
-            t_lo = np.where(rate > 0.0, -down / rate, np.where(rate < 0.0, -up / -rate, -inf))
-            # active rows: lam + dlam t keeps the sign of lam
             ratio = -lam / dlam
-            a_hi = np.where((lam * dlam < 0.0) & (ratio >= 0.0), ratio, inf)
-            a_lo = np.where((lam * dlam > 0.0) & (ratio <= 0.0), ratio, -inf)
-        t_hi = np.where(active, a_hi, t_hi)
-        t_lo = np.where(active, a_lo, t_lo)
-        t_hi[:, 0] = inf
-        t_lo[:, 0] = -inf
-        return u + t_lo.max(axis=1), u + t_hi.min(axis=1)
+            t_up = np.where(active, ratio, np.where(rising, room_up, room_lo) / rate)
+            t_down = np.where(active, ratio, np.where(rising, room_lo, room_up) / rate)
+        t_up[~(t_up >= 0.0)] = np.inf     # the other side, or no motion (nan): no end
+        t_down[~(t_down <= 0.0)] = -np.inf
+        t_up[:, 0] = np.inf
+        t_down[:, 0] = -np.inf
+        return u + t_down.max(axis=1), u + t_up.min(axis=1)
 
     def guessed(self, u: float, index: NDArray[np.intp], side: NDArray[np.int8],
                 ) -> tuple[NDArray[np.bool_], tuple[FloatArray, ...]] | None:
