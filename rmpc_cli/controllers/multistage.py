@@ -6,9 +6,12 @@ measured state and the last input (``linearize: current``) or along its own pred
 trajectory, the previous step's plan of that scenario shifted by one (``trajectory``). The
 command ``u`` enters each scenario's model through its steering map, linearized at the same
 point: ``beta_s ~ g_s(ub) + g_s'(ub) (u - ub) + slip_offset_s + d`` (``d`` the filter's
-slip bias). The fast path builds each scenario's error maps with the nominal kernels
-(:class:`~rmpc_cli.controllers.kernels.PositionKernel`, one per l_r, the speed as a ratio,
-the linearized steering map as the input's deviation map) and solves the tree's QP
+slip bias). The fast path builds every scenario's error maps at once (the kernels'
+formulas batched over the scenarios, :meth:`MultiStagePosition.point_maps`, or
+:class:`~rmpc_cli.controllers.treeresiduals.TreeResiduals` along the plans; one scenario by
+the nominal kernel, :class:`~rmpc_cli.controllers.kernels.PositionKernel`, one per l_r, the
+speed as a ratio, the linearized steering map as the input's deviation map) and solves the
+tree's QP
 (:class:`~rmpc_cli.controllers.treeqp.TreeQP`); a CVXPY solver solves the same problem from
 each scenario's affine model (:class:`~rmpc_cli.controllers.treecvxpy.CvxpyTreeQP`). The
 applied move is the shared first move. A tree of one nominal scenario is the nominal

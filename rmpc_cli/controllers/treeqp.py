@@ -12,6 +12,10 @@ The tree's QP over its unknowns ``x`` (``U_s = x[index[s]]``, :class:`ScenarioTr
 and, with lane bounds, every scenario's predicted lateral errors are softly bounded, each
 scenario's slack weighed by its ``w_s`` in the mean (:class:`SoftLane` on the stacked rows).
 One scenario with weight 1 is the nominal QP bit for bit: its blocks are copied, not summed.
+The mean QP with robust horizon 1, no lane bounds and at least :data:`SPLIT_MIN_SCENARIOS`
+scenarios is solved by decomposition over the scenarios
+(:class:`~rmpc_cli.controllers.treesplit.SplitMean`); everything else by DAQP on the dense
+tree QP.
 """
 
 from __future__ import annotations

@@ -6,21 +6,26 @@ With ``robust_horizon`` 1 the scenarios share only the first move ``u0`` (a scal
     F(u0) = sum_s w_s V_s(u0),   V_s(u0) = min { J_s(U) : U_0 = u0, |U| <= beta_max,
                                                   |U_j - U_j-1| <= dbeta_max, j >= 1 }
 
-Each ``V_s`` is convex and piecewise quadratic (a strictly convex parametric QP), and its
-derivative is ``-nu_s``, the multiplier of the row ``U_0 = u0`` (DAQP's sign: ``H U + f +
-A' lam = 0``), so one small DAQP solve per scenario (m unknowns, the first pinned) gives
-``F(u0)``'s derivative ``F'(u0) = -sum_s w_s nu_s``: monotone and piecewise linear. The
-tree's solution is the zero of ``F'`` on the first move's interval ``[max(-beta_max, u_prev -
-dbeta_max), min(beta_max, u_prev + dbeta_max)]`` (or the end where ``F'`` keeps its sign),
-and its free moves are each scenario's solution at that ``u0``.
+Each ``V_s`` is convex and piecewise quadratic (a strictly convex parametric QP); where its
+active rows are independent its multipliers are unique and its derivative is ``-nu_s``, the
+multiplier of the row ``U_0 = u0`` (DAQP's sign: ``H U + f + A' lam = 0``). So one small
+DAQP solve per scenario (m unknowns, the first pinned) gives ``F'(u0) = -sum_s w_s nu_s``:
+nondecreasing and piecewise linear, with jumps where some scenario's active rows are
+dependent (a chain of active rates from ``u0`` to an active box bound; there DAQP returns
+one subgradient). The tree's solution is the zero of ``F'`` on the first move's interval
+``[max(-beta_max, u_prev - dbeta_max), min(beta_max, u_prev + dbeta_max)]`` (or the end
+where ``F'`` keeps its sign), and its free moves are each scenario's solution at that
+``u0``.
 
-The zero is found by a safeguarded secant: from the bound-free tree minimum's first move,
-a Newton step with the bound-free curvature (a lower bound of ``F''``: fixing more of a
-scenario's moves never makes its value function flatter) passes the zero, which brackets
-it; then the secant through the last two points when it falls inside the bracket, else
-regula falsi, else bisection. Once two points share the zero's linear piece the secant
-lands on it (to round-off). Cost: S small DAQP solves per evaluation, O(S) instead of the
-dense tree QP's O(n^3).
+Every evaluation also gives each scenario's piece (:meth:`SplitMean.pieces`): with its
+active rows held, its solution and multipliers are affine in ``u0`` up to where an
+inactive row meets a bound or a multiplier reaches 0. ``F'`` is then known exactly on the
+pieces' common interval: a point whose interval holds the zero of its own line gives the
+solution exactly (to round-off), and where the pieces of points on either side of the zero
+meet, the zero is there (a jump). Between, :meth:`SplitMean.solve` takes Newton steps on
+the pieces' exact slope inside a bracket (regula falsi, then bisection when it stalls); a
+new point solves by DAQP only the scenarios that no known piece reaches. Cost: O(S) small
+QPs instead of the dense tree QP's O(n^3).
 """
 
 from __future__ import annotations
@@ -39,8 +44,6 @@ from rmpc_cli.model.plant import FloatArray
 _OK_FLAGS = (1, 2)
 #: DAQP's sense flag of an equality row
 _EQUALITY = 5
-#: converged when the Newton correction ``|F'| / F''`` is at most this, rad
-TOLERANCE = 1e-13
 #: at most this many evaluations of ``F'`` (then the caller's dense solve)
 MAX_EVALUATIONS = 60
 #: two pieces this close (rad) meet: the zero is between them
