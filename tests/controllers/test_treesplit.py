@@ -170,6 +170,25 @@ def test_b_split_equals_the_dense_qp_on_random_trees(S: int) -> None:
     assert guessed >= 10
 
 
+@pytest.mark.parametrize("m", [2, 3, 7])
+def test_b_other_control_horizons(m: int) -> None:
+    """The decomposition with m = 2, 3, 7 moves (9 scenarios): equal to the dense QP to 1e-9
+    rad on random trees, the rate bounds active on some."""
+    rng = np.random.default_rng(100 + m)
+    worst, rate = 0.0, 0
+    for _ in range(20):
+        tree, hess, grad = random_tree(rng, 9, m)
+        u_prev = float(rng.uniform(-BETA, BETA))
+        guess, curvature = start(tree, hess, grad)
+        x = SplitMean(tree, BETA, DBETA).solve(hess, grad, u_prev, guess, curvature)
+        ref = dense(tree, hess, grad, u_prev)
+        assert x is not None
+        worst = max(worst, float(np.max(np.abs(x - ref))))
+        rate += float(np.max(np.abs(np.diff(tree.moves(ref), axis=1)))) > DBETA - 1e-12
+    assert worst <= 1e-9
+    assert rate >= 5
+
+
 class DenseTwin:
     """Wraps a TreeQP's ``solve_blocks``: every decomposed solve is also solved by DAQP on
     the dense tree QP of the same blocks (:func:`dense`); the largest difference is kept."""
