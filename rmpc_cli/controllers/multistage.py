@@ -69,6 +69,13 @@ class TreeController(HorizonController):
     def reset(self, state: FloatArray, beta: float) -> None:
         super().reset(state, beta)
         self.tree_plan = None
+        qp = self.tree_qp()
+        if qp is not None and qp.split is not None:
+            qp.split.reset()  # a run starts from nothing kept (bit for bit reproducible)
+
+    def tree_qp(self) -> TreeQP | None:
+        """The fast path's tree QP (None on another solver)."""
+        return None
 
     def scenario_plans(self) -> FloatArray:
         """Every scenario's moves (S, m) of the last accepted tree plan (the last input held
@@ -201,6 +208,9 @@ class MultiStagePosition(TreeController, PositionMPC):
 
     def along_plan(self) -> bool:
         return self.linearize == "trajectory"
+
+    def tree_qp(self) -> TreeQP | None:
+        return getattr(self, "_tree_qp", None)
 
     def nominal_commands(self, s: int) -> FloatArray:
         if self.linearize != "trajectory":

@@ -363,6 +363,10 @@ class MultiStageNMPC(TreeController, NonlinearMPC):
         self.tree_method = TreeSQP(residuals, TreeQP(self.solver, tree, objective), lane,
                                    sqp.max_iterations, sqp.tolerance)
 
+    def tree_qp(self) -> TreeQP | None:
+        method = getattr(self, "tree_method", None)
+        return method.qp if isinstance(method, TreeSQP) else None
+
     def configure(self, max_iterations: int, tolerance: float, method: str) -> None:
         super().configure(max_iterations, tolerance, method)
         if self.tree is not None:  # rebuild the tree's solver for the new method

@@ -117,6 +117,11 @@ class SplitMean:
         self.guess: NDArray[np.int8] | None = None
         self._u_prev = math.nan
 
+    def reset(self) -> None:
+        """Forget the last solve's active rows (a new run)."""
+        self.guess = None
+        self._u_prev = math.nan
+
     def evaluate(self, u: float, hess: FloatArray, grad: FloatArray,
                  known: list[_Point]) -> _Point | None:
         """``F'`` at the first move ``u`` (rad) from the scenario blocks ``hess`` (S, m, m)

@@ -8,7 +8,9 @@ optimal values), and each piece's affine map is every scenario's DAQP solution i
 of its interval and inside it), also when it starts from the last solve's active rows;
 (c) closed loops at S = 81 (``position`` both linearizations, ``nmpc`` SQP): every QP equals
 the dense solve of the same blocks to 1e-7 rad; (d) with the decomposition forced onto 9
-scenarios, the fast path equals the CVXPY declaration (Clarabel) to 1e-6 rad per step.
+scenarios, the fast path equals the CVXPY declaration (Clarabel) to 1e-6 rad per step;
+(e) ``linearize: current``'s batched maps equal the per-scenario kernels'; (f) a reused
+controller repeats its run bit for bit (the kept guess is dropped at a run's start).
 """
 
 from __future__ import annotations
@@ -300,3 +302,22 @@ def test_e_batched_point_maps_equal_the_kernels(model: list[str]) -> None:
     assert steps == 60
     assert biased >= 50
     assert worst <= 1e-13
+
+
+@pytest.mark.parametrize("name", ["position/trajectory", "nmpc"])
+def test_f_a_reused_controller_repeats_its_run_bit_for_bit(name: str) -> None:
+    """The decomposition keeps the last solve's active rows as a guess: a controller run
+    twice (and a fresh one) gives the same applied moves bit for bit (the guess is dropped
+    at a run's start)."""
+    resolved = resolved_spec({**LOOPS[name], "robust": GRID81}, {"shape": "double_lane_change"},
+                             1.0, disturbance={"output_noise_std": 0.05, "seed": 1},
+                             plant={"lr_scale": 1.2})
+    ctrl = build_controller(resolved.spec)
+    first = simulate(resolved.spec, resolved.reference, controller=ctrl)
+    split = ctrl.tree_qp().split  # type: ignore[attr-defined]
+    assert split is not None
+    assert split.guess is not None  # something was kept
+    again = simulate(resolved.spec, resolved.reference, controller=ctrl)
+    fresh = simulate(resolved.spec, resolved.reference)
+    assert again.data["delta"].tobytes() == first.data["delta"].tobytes()
+    assert fresh.data["delta"].tobytes() == first.data["delta"].tobytes()
