@@ -133,7 +133,7 @@ class TreeSQP:
         norm = math.inf
         slack = math.nan
         for it in range(1, self.max_iterations + 1):
-            sol = qp.solve_blocks(hess, grad, const, u_prev, emap, bound)
+            sol = qp.solve_blocks(hess, grad, const, u_prev, emap, bound, start=float(x[0]))
             qp_iters += sol.iterations
             new = sol.u
             if new is None or not np.all(np.isfinite(new)):
@@ -362,6 +362,10 @@ class MultiStageNMPC(TreeController, NonlinearMPC):
         residuals = TreeResiduals(self.hz, self.bike, self.ts, self.weights, self.solver, tree)
         self.tree_method = TreeSQP(residuals, TreeQP(self.solver, tree, objective), lane,
                                    sqp.max_iterations, sqp.tolerance)
+
+    def tree_qp(self) -> TreeQP | None:
+        method = getattr(self, "tree_method", None)
+        return method.qp if isinstance(method, TreeSQP) else None
 
     def configure(self, max_iterations: int, tolerance: float, method: str) -> None:
         super().configure(max_iterations, tolerance, method)

@@ -12,6 +12,10 @@ The tree's QP over its unknowns ``x`` (``U_s = x[index[s]]``, :class:`ScenarioTr
 and, with lane bounds, every scenario's predicted lateral errors are softly bounded, each
 scenario's slack weighed by its ``w_s`` in the mean (:class:`SoftLane` on the stacked rows).
 One scenario with weight 1 is the nominal QP bit for bit: its blocks are copied, not summed.
+The mean QP with robust horizon 1, no lane bounds and at least :data:`SPLIT_MIN_SCENARIOS`
+scenarios is solved by decomposition over the scenarios
+(:class:`~rmpc_cli.controllers.treesplit.SplitMean`); everything else by DAQP on the dense
+tree QP.
 """
 
 from __future__ import annotations
@@ -25,10 +29,14 @@ from rmpc_cli.controllers.condensed import CondensedQP
 from rmpc_cli.controllers.lane import SoftLane, lateral_errors
 from rmpc_cli.controllers.qp import QPSolution
 from rmpc_cli.controllers.scenarios import ScenarioTree
+from rmpc_cli.controllers.treesplit import SplitMean
 from rmpc_cli.controllers.worst import WorstCase
 from rmpc_cli.model.plant import FloatArray
 
 _OK_FLAGS = (1, 2)
+#: the decomposition over the scenarios solves the mean QP from this many scenarios on
+#: (below, DAQP on the dense tree QP is faster: measured, docs/multistage.md section 6)
+SPLIT_MIN_SCENARIOS = 16
 
 
 class TreeQP:
@@ -60,6 +68,11 @@ class TreeQP:
             n, st.beta_max, st.dbeta_max, st.lane, diff=tree.rate_rows,
             row_scale=np.repeat(tree.weights, st.p))
         self.worst = WorstCase(tree, st.beta_max, st.dbeta_max, st.lane)
+        #: the decomposition over the scenarios (mean, robust horizon 1, more than one
+        #: scenario; docs/multistage.md, section 3), None where the dense QP solves
+        self.split = SplitMean(tree, st.beta_max, st.dbeta_max) if (
+            objective == "mean" and tree.r == 1 and tree.S >= SPLIT_MIN_SCENARIOS
+            and tree.m > 1) else None
 
     def blocks(self, maps: list[tuple[FloatArray, FloatArray | None]], u_prev: float,
                ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -107,10 +120,17 @@ class TreeQP:
     def free_minimum(self, hess_s: FloatArray, grad_s: FloatArray,
                      u_prev: float) -> FloatArray | None:
         """The mean QP's minimizer without bounds when it keeps them (then it is the QP's
-        solution: the QP is convex), else None; by the tree's structure, not the n x n
-        matrix: each scenario's free moves are eliminated from its own block (batched
-        solves of (m - r) x (m - r) systems) and the shared moves solve their Schur
-        complement, O(S m^3) instead of DAQP's O(n^3) (docs/multistage.md, section 6)."""
+        solution: the QP is convex), else None (see :meth:`unbounded`)."""
+        return self.keeps_bounds(self.unbounded(hess_s, grad_s)[0], u_prev)
+
+    def unbounded(self, hess_s: FloatArray, grad_s: FloatArray,
+                  ) -> tuple[FloatArray | None, FloatArray | None]:
+        """The mean QP's minimizer without bounds (n,) and the Schur complement of the
+        shared moves (r, r) (the bound-free objective's Hessian in them), None when
+        singular; by the tree's structure, not the n x n matrix: each scenario's free moves
+        are eliminated from its own block (batched solves of (m - r) x (m - r) systems) and
+        the shared moves solve their Schur complement, O(S m^3) instead of DAQP's O(n^3)
+        (docs/multistage.md, section 6)."""
         tree = self.tree
         r, w = tree.r, tree.weights
         hw = hess_s * w[:, None, None]
@@ -124,20 +144,26 @@ class TreeQP:
             try:
                 sol = np.linalg.solve(c, rhs)                   # C^-1 [B', h]
             except np.linalg.LinAlgError:
-                return None
+                return None, None
             a = a - np.einsum("sij,sjk->ik", b, sol[:, :, :r])
             g = g - np.einsum("sij,sj->i", b, sol[:, :, r])
         try:
             shared = np.linalg.solve(a, -g)
         except np.linalg.LinAlgError:
-            return None
+            return None, None
         x = np.empty(tree.n)
         x[:r] = shared
         if r < tree.m:
             own = -(np.einsum("sij,j->si", sol[:, :, :r], shared) + sol[:, :, r])
             x[r:] = own.ravel()
+        return x, a
+
+    def keeps_bounds(self, x: FloatArray | None, u_prev: float) -> FloatArray | None:
+        """``x`` (n,) when it is finite and keeps the input and rate bounds, else None."""
+        if x is None:
+            return None
         st = self.qp.structure
-        rate = tree.rate_rows @ x
+        rate = self.tree.rate_rows @ x
         rate[0] -= u_prev
         if not (np.all(np.isfinite(x)) and float(np.max(np.abs(x))) <= st.beta_max
                 and float(np.max(np.abs(rate))) <= st.dbeta_max):
@@ -186,13 +212,32 @@ class TreeQP:
 
     def solve_blocks(self, hess_s: FloatArray, grad_s: FloatArray, const_s: FloatArray,
                      u_prev: float, emap: FloatArray | None = None,
-                     bound: FloatArray | None = None) -> QPSolution:
+                     bound: FloatArray | None = None, start: float | None = None,
+                     ) -> QPSolution:
         """The tree's QP from the scenario blocks: its ``u`` the tree's unknowns (n,),
         ``slack`` the largest lane slack (m). ``emap`` (S, p, m + 1): each scenario's lateral
         errors (m) as maps of its moves, and ``bound`` (p,) the lane bound (m), with lane
-        bounds."""
+        bounds. ``start``: a first guess of the shared move (rad) for the decomposition over
+        the scenarios (:class:`~rmpc_cli.controllers.treesplit.SplitMean`; default the
+        bound-free minimum's)."""
         slack = math.nan
-        free = self.free_minimum(hess_s, grad_s, u_prev) if self.tree.S > 1 else None
+        free = None
+        if self.split is not None and bound is None and start is not None:
+            # robust horizon 1, mean, no lane, a first guess: the scenarios' decomposition
+            # (it finds the bound-free minimum too, when that keeps the bounds)
+            split = self.split.solve(hess_s, grad_s, u_prev, start, 0.0)
+            if split is not None:
+                return QPSolution(split, "optimal", self.split.iterations)
+        if self.tree.S > 1:
+            unbounded, schur = self.unbounded(hess_s, grad_s)
+            free = self.keeps_bounds(unbounded, u_prev)
+            if free is None and self.split is not None and bound is None \
+                    and unbounded is not None and schur is not None:
+                # robust horizon 1, mean, no lane: the scenarios' decomposition
+                guess = float(unbounded[0]) if start is None else start
+                split = self.split.solve(hess_s, grad_s, u_prev, guess, float(schur[0, 0]))
+                if split is not None:
+                    return QPSolution(split, "optimal", self.split.iterations)
         if free is not None and self.objective == "mean" and bound is None:
             return QPSolution(free, "optimal", 0, slack=slack)
         hess, grad = self.assemble(hess_s, grad_s)
