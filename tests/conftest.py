@@ -99,8 +99,9 @@ def _guarded(start: Any) -> Any:
     return wrapped
 
 
-# matplotlib builds its font cache on first use with ``fc-list`` (a process): at collection
-import matplotlib.font_manager  # noqa: E402,F401  (isort: after the class it guards for)
+# matplotlib builds its font cache on first use with ``fc-list`` (a process): build it here,
+# before any test runs, so a fresh machine's first figure test does not trip the guard
+import matplotlib.font_manager  # noqa: E402,F401
 
 # every way a test starts a process ends in one of these: subprocess (its own binding of
 # fork_exec, or posix_spawn), multiprocessing (fork; forkserver and spawn by fork_exec),
