@@ -14,7 +14,6 @@ file. ``python -m pytest -m "not integration"`` is the inner loop.
 
 from __future__ import annotations
 
-import _posixsubprocess
 import os
 import subprocess
 from collections.abc import Mapping
@@ -25,6 +24,11 @@ import pytest
 from hypothesis import settings
 
 from tests import helpers
+
+try:
+    import _posixsubprocess
+except ImportError:  # not a POSIX system
+    _posixsubprocess = None
 from tests.reproduction import Reproduced, write_paper_folder
 
 settings.register_profile("ci", derandomize=True, max_examples=50, deadline=None,
@@ -106,11 +110,10 @@ import matplotlib.font_manager  # noqa: E402,F401
 # every way a test starts a process ends in one of these: subprocess (its own binding of
 # fork_exec, or posix_spawn), multiprocessing (fork; forkserver and spawn by fork_exec),
 # concurrent.futures and dask's local cluster
-os.fork = _guarded(os.fork)
-os.posix_spawn = _guarded(os.posix_spawn)
-os.posix_spawnp = _guarded(os.posix_spawnp)
-_posixsubprocess.fork_exec = _guarded(_posixsubprocess.fork_exec)
-subprocess._fork_exec = _guarded(subprocess._fork_exec)  # type: ignore[attr-defined]
+for _owner, _name in ((os, "fork"), (os, "posix_spawn"), (os, "posix_spawnp"),
+                      (_posixsubprocess, "fork_exec"), (subprocess, "_fork_exec")):
+    if _owner is not None and hasattr(_owner, _name):  # POSIX names; absent elsewhere
+        setattr(_owner, _name, _guarded(getattr(_owner, _name)))
 
 
 @pytest.hookimpl(hookwrapper=True)
