@@ -7,9 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from rmpc_cli.cli import app
 from rmpc_cli.config import limits
-from tests.helpers import runner
+from tests import helpers
 
 SPEC = """\
 name: t
@@ -33,15 +32,10 @@ def _in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def refused(*args: str) -> str:
-    """``rmpc ARGS`` exits 2 with one ``error:`` line, no traceback, nothing written."""
-    res = runner.invoke(app, list(args))
-    assert res.exit_code == 2, res.output
-    assert "Traceback" not in res.output
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, lines
-    assert lines[0].startswith("error: ")
-    assert not Path("out").exists()
-    return lines[0]
+    """``rmpc ARGS`` is refused with one line naming its problem, nothing written
+    (:func:`tests.helpers.refused`); the line without its ``error: `` prefix."""
+    [line] = helpers.refused(*args, absent="out")
+    return line
 
 
 BAD = [
@@ -81,7 +75,7 @@ def test_a_bad_robust_block_is_refused_naming_its_key(tmp_path: Path, model: str
     line = refused("validate", str(spec))
     assert refused("run", str(spec), "--out", "out", "--no-plots") == line
     assert f": {key}: " in line, line
-    assert line.startswith(f"error: {spec}:"), line
+    assert line.startswith(f"{spec}:"), line
     assert fragment in line, line
 
 
