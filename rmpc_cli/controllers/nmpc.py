@@ -513,20 +513,27 @@ class IpoptNLP:
             out = self._solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         except RuntimeError:
             return QPSolution(None, "failed", 0), 0, math.nan
-        stats = self._solver.stats()
-        iters = int(stats.get("iter_count", 0))
         found = np.asarray(out["x"], dtype=float).ravel()
-        moves = found[:self._m]
         slack = max(float(np.max(found[self._m:])), 0.0) if self.lane is not None else math.nan
-        if not np.all(np.isfinite(found)):
-            return QPSolution(None, "failed", iters), 0, math.nan
-        status = stats.get("return_status", "")
-        if stats.get("success", False) or (status in ROUND_OFF_STOPS
-                                            and _kkt_residual(stats) <= KKT_ACCEPT):
-            return QPSolution(moves, "optimal", iters, slack=slack), 0, math.nan
-        if status in (*ROUND_OFF_STOPS, "Maximum_Iterations_Exceeded"):
-            return QPSolution(moves, "inaccurate", iters, slack=slack), 0, math.nan
-        return QPSolution(None, "failed", iters), 0, math.nan
+        return ipopt_solution(self._solver.stats(), found, found[:self._m], slack), 0, math.nan
+
+
+def ipopt_solution(stats: dict[str, Any], found: FloatArray, moves: FloatArray,
+                   slack: float) -> QPSolution:
+    """What one IPOPT solve gives the loop, from its ``stats``: ``moves`` (rad) and the
+    largest lane slack ``slack`` (m), ``optimal`` when IPOPT succeeded or stopped on round-off
+    within :data:`KKT_ACCEPT`, ``inaccurate`` at another round-off stop or the iteration
+    limit, else ``failed``; ``failed`` too when the primal solution ``found`` is not finite."""
+    iters = int(stats.get("iter_count", 0))
+    if not np.all(np.isfinite(found)):
+        return QPSolution(None, "failed", iters)
+    status = stats.get("return_status", "")
+    if stats.get("success", False) or (status in ROUND_OFF_STOPS
+                                        and _kkt_residual(stats) <= KKT_ACCEPT):
+        return QPSolution(moves, "optimal", iters, slack=slack)
+    if status in (*ROUND_OFF_STOPS, "Maximum_Iterations_Exceeded"):
+        return QPSolution(moves, "inaccurate", iters, slack=slack)
+    return QPSolution(None, "failed", iters)
 
 
 def _kkt_residual(stats: dict[str, Any]) -> float:

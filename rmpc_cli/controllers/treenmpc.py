@@ -32,12 +32,10 @@ from rmpc_cli.controllers.multistage import TreeController
 from rmpc_cli.controllers.nmpc import (
     ARMIJO,
     IPOPT_OPTIONS,
-    KKT_ACCEPT,
     MAX_HALVINGS,
-    ROUND_OFF_STOPS,
     IpoptNLP,
     NonlinearMPC,
-    _kkt_residual,
+    ipopt_solution,
     nlp_parameters,
 )
 from rmpc_cli.controllers.qp import QPSolution
@@ -321,22 +319,11 @@ class TreeIpopt:
                                ubx=self._ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
         except RuntimeError:
             return QPSolution(None, "failed", 0), 0, math.nan
-        stats = self._solver.stats()
-        iters = int(stats.get("iter_count", 0))
         found = np.asarray(out["x"], dtype=float).ravel()
-        if not np.all(np.isfinite(found)):
-            return QPSolution(None, "failed", iters), 0, math.nan
-        moves = found[:n]
         slack = math.nan
         if self.lane is not None:
             slack = max(float(np.max(found[n:n + S * p])), 0.0)
-        status = stats.get("return_status", "")
-        if stats.get("success", False) or (status in ROUND_OFF_STOPS
-                                            and _kkt_residual(stats) <= KKT_ACCEPT):
-            return QPSolution(moves, "optimal", iters, slack=slack), 0, math.nan
-        if status in (*ROUND_OFF_STOPS, "Maximum_Iterations_Exceeded"):
-            return QPSolution(moves, "inaccurate", iters, slack=slack), 0, math.nan
-        return QPSolution(None, "failed", iters), 0, math.nan
+        return ipopt_solution(self._solver.stats(), found, found[:n], slack), 0, math.nan
 
 
 class MultiStageNMPC(TreeController, NonlinearMPC):
