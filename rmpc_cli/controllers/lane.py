@@ -389,15 +389,17 @@ class SoftLane:
         return moves, iters
 
 
-def declare_cvxpy(lateral: Any, p: int, weights: LaneWeights) -> tuple[Any, Any, list[Any],
-                                                                       Any]:
-    """The lane's part of the CVXPY declaration (DPP): the bound parameter ``b`` (p,), the
-    slack variable ``s >= 0`` (p,), the constraints ``|lateral| <= b + s`` and the penalty
+def declare_cvxpy(lateral: Any, p: int, weights: LaneWeights, bound: Any = None,
+                  name: str = "lane_slack") -> tuple[Any, Any, list[Any], Any]:
+    """The lane's part of the CVXPY declaration (DPP): the bound parameter ``b`` (p,; a new
+    one unless ``bound`` is given, as a scenario tree shares one), the slack variable
+    ``s >= 0`` (p,) called ``name``, the constraints ``|lateral| <= b + s`` and the penalty
     ``l1 sum(s) + l2 sum_squares(s)`` (``lateral``: the predicted lateral errors, (p,))."""
     import cvxpy as cp
 
-    bound = cp.Parameter(p, name="lane_bound")
-    slack = cp.Variable(p, name="lane_slack", nonneg=True)
+    if bound is None:
+        bound = cp.Parameter(p, name="lane_bound")
+    slack = cp.Variable(p, name=name, nonneg=True)
     constraints = [lateral <= bound + slack, -lateral <= bound + slack]
     terms = []
     if weights.l1 > 0:

@@ -139,6 +139,27 @@ def solve_outcome(problem: Any) -> tuple[str, int]:
     return status, int(stats.num_iters) if stats is not None and stats.num_iters else 0
 
 
+def tracking_terms(st: QPStructure, z: Any, rows: Any, targets: Any, u_full: Any,
+                   du: Any) -> tuple[Any, list[Any]]:
+    """The CVXPY expressions of one prediction's cost (controllers.md, section 6): the
+    predicted lateral errors ``rows . z_i - r_i`` (p,) and the weighted squares of the
+    lateral and heading errors, the inputs ``u_full`` (p,) and the moves ``du`` (m,).
+    ``z`` is the (p + 1, n) state variable, ``rows`` and ``targets`` the window's
+    parameters."""
+    import cvxpy as cp
+
+    lateral = cp.sum(cp.multiply(rows, z[1:]), axis=1) - targets[:, 0]
+    heading = z[1:, st.heading_index] - targets[:, 1]
+    terms = [st.w_output**2 * cp.sum_squares(lateral)]
+    if st.w_heading > 0:
+        terms.append(st.w_heading**2 * cp.sum_squares(heading))
+    if st.w_input > 0:
+        terms.append(st.w_input**2 * cp.sum_squares(u_full))
+    if st.w_rate > 0:
+        terms.append(st.w_rate**2 * cp.sum_squares(du))
+    return lateral, terms
+
+
 class CvxpyQP:
     """The horizon QP declared once in CVXPY with Parameters (DPP).
 
@@ -181,15 +202,7 @@ class CvxpyQP:
                 self.z[i + 1] == self.a[i] @ self.z[i] + self.b[i] * u_full[i] + self.c[i]
             )
         constraints += [cp.abs(self.u) <= st.beta_max, cp.abs(du) <= st.dbeta_max]
-        lateral = cp.sum(cp.multiply(self.rows, self.z[1:]), axis=1) - self.targets[:, 0]
-        heading = self.z[1:, st.heading_index] - self.targets[:, 1]
-        terms = [st.w_output**2 * cp.sum_squares(lateral)]
-        if st.w_heading > 0:
-            terms.append(st.w_heading**2 * cp.sum_squares(heading))
-        if st.w_input > 0:
-            terms.append(st.w_input**2 * cp.sum_squares(u_full))
-        if st.w_rate > 0:
-            terms.append(st.w_rate**2 * cp.sum_squares(du))
+        lateral, terms = tracking_terms(st, self.z, self.rows, self.targets, u_full, du)
         self.lane_bound: Any = None
         self.lane_slack: Any = None
         if st.lane is not None:  # the soft lane bounds (docs/lane.md)

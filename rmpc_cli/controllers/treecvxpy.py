@@ -21,7 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from rmpc_cli.controllers.qp import OSQP_SETTINGS, QPData, QPSolution, QPStructure, solve_outcome
+from rmpc_cli.controllers.lane import declare_cvxpy
+from rmpc_cli.controllers.qp import (
+    OSQP_SETTINGS,
+    QPData,
+    QPSolution,
+    QPStructure,
+    solve_outcome,
+    tracking_terms,
+)
 from rmpc_cli.controllers.scenarios import ScenarioTree
 from rmpc_cli.controllers.worst import TIE_WEIGHT
 
@@ -94,23 +102,13 @@ class CvxpyTreeQP:
             for i in range(p):
                 constraints.append(z[i + 1] == a[nz * i:nz * (i + 1), :] @ z[i]
                                    + b[i] * u_full[i] + c[i])
-            lateral = cp.sum(cp.multiply(self.rows, z[1:]), axis=1) - self.targets[:, 0]
-            heading = z[1:, st.heading_index] - self.targets[:, 1]
             du = diff @ u - np.eye(m)[0] * self.u_prev
-            terms = [st.w_output**2 * cp.sum_squares(lateral)]
-            if st.w_heading > 0:
-                terms.append(st.w_heading**2 * cp.sum_squares(heading))
-            if st.w_input > 0:
-                terms.append(st.w_input**2 * cp.sum_squares(u_full))
-            if st.w_rate > 0:
-                terms.append(st.w_rate**2 * cp.sum_squares(du))
+            lateral, terms = tracking_terms(st, z, self.rows, self.targets, u_full, du)
             if st.lane is not None:
-                sl = cp.Variable(p, name=f"lane_slack{s}", nonneg=True)
-                constraints += [lateral <= self.lane_bound + sl, -lateral <= self.lane_bound + sl]
-                if st.lane.l1 > 0:
-                    terms.append(st.lane.l1 * cp.sum(sl))
-                if st.lane.l2 > 0:
-                    terms.append(st.lane.l2 * cp.sum_squares(sl))
+                _, sl, lane_rows, lane_cost = declare_cvxpy(
+                    lateral, p, st.lane, bound=self.lane_bound, name=f"lane_slack{s}")
+                constraints += lane_rows
+                terms.append(lane_cost)
                 self.slack.append(sl)
             costs.append(cp.sum(terms))
             self.a.append(a)
