@@ -177,16 +177,32 @@ class SoftLane:
                  weights: LaneWeights, diff: FloatArray | None = None,
                  row_scale: FloatArray | None = None) -> None:
         self.m = m
-        self.beta_max = beta_max
-        self.dbeta_max = dbeta_max
+        self.beta_max = float(beta_max)
+        self.dbeta_max = float(dbeta_max)
         self.weights = weights
-        self._diff = np.eye(m) - np.eye(m, k=-1) if diff is None else diff
+        self._diff = np.ascontiguousarray(np.eye(m) - np.eye(m, k=-1) if diff is None else diff,
+                                          dtype=float)
         # the slack weights per row (scalars unless scaled per row)
         self._l1: Any = weights.l1 if row_scale is None else weights.l1 * row_scale
         self._l2: Any = weights.l2 if row_scale is None else weights.l2 * row_scale
         # a multiplier above this moves a step across the band's edge
         self._edge = self._l1 * (1.0 + 1e-9) + 1e-12
         self._p = -1
+        #: solve the rounds compiled (:mod:`~rmpc_cli.controllers.lanekernel`); False: by
+        #: DAQP, as before it (the tests' oracle)
+        self.compiled = True
+        #: the compiled inner QP's iteration cap (None: 10 (2 m + q) + 50 for q rows)
+        self.max_iter: int | None = None
+        #: how often each way of solving a binding step was taken: ``compiled`` (the
+        #: compiled rounds), ``rounds`` (DAQP's rounds), ``lifted`` (the explicit slacks)
+        self.taken = {"compiled": 0, "rounds": 0, "lifted": 0}
+        from rmpc_cli.controllers import lanekernel  # numba: only where lane bounds run
+
+        lanekernel.warm_up()
+        self._soft_solve = lanekernel.soft_solve
+        self._not_binding = lanekernel.SOFT_NOT_BINDING
+        self._solved = lanekernel.SOFT_SOLVED
+        self._undecided = lanekernel.SOFT_UNDECIDED
 
     def _buffers(self, p: int) -> None:
         """The constant parts of the piece QP for horizon p (rows, bounds and tables)."""
@@ -216,6 +232,12 @@ class SoftLane:
         self._sides = np.array([[-1.0], [1.0]])       # N's and P's edge: -b and b
         self._l1_sides = np.vstack([np.broadcast_to(-self._l1, (1, p)),
                                     np.broadcast_to(self._l1, (1, p))])
+        # the compiled solve's per-row l1, l2 and edge, and its pieces
+        self._weights = np.ascontiguousarray(np.vstack([
+            np.broadcast_to(self._l1, (p,)), np.broadcast_to(self._l2, (p,)),
+            np.broadcast_to(self._edge, (p,))]), dtype=float)
+        self._piece = np.zeros(p, dtype=np.int64)
+        self._cap = 10 * (2 * m + p) + 50
 
     def solve(self, first: FloatArray, iterations: int, hess: FloatArray, grad: FloatArray,
               emap: FloatArray, bound: FloatArray,
@@ -249,6 +271,21 @@ class SoftLane:
         p = len(bound)
         if p != self._p:
             self._buffers(p)
+        check = True
+        if self.compiled:
+            moves = np.empty(self.m)
+            status, _, n_iter, slack = self._soft_solve(
+                first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
+                self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), True,
+                self._piece, moves)
+            if status == self._not_binding:  # numpy's check: the same numbers
+                return first, iterations, 0.0
+            if status == self._solved:
+                self.taken["compiled"] += 1
+                return moves, iterations + n_iter, slack
+            # undecided by the compiled check: numpy's decides (below) and the compiled
+            # rounds run from its pieces; a failed compiled solve falls back to DAQP
+            check = status == self._undecided
         x1 = self._x1
         x1[1:] = first
         e = np.dot(emap, x1)
@@ -259,17 +296,35 @@ class SoftLane:
             return first, iterations, max(worst, 0.0)
         piece = np.subtract(e > 0.0, e < 0.0, dtype=np.intp)  # the side of each error
         piece *= over > VIOLATION_TOL
-        moves, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
+        if self.compiled and check:
+            moves = np.empty(self.m)
+            self._piece[:] = piece
+            status, _, n_iter, slack = self._soft_solve(
+                first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
+                self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), False,
+                self._piece, moves)
+            if status == self._solved:
+                self.taken["compiled"] += 1
+                return moves, iterations + n_iter, slack
+        found, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
         iterations += n_iter
-        if moves is None:
-            moves, n_iter = self.lifted(first, hess, grad, emap, bound, u_prev)
+        if found is not None:
+            self.taken["rounds"] += 1
+        else:
+            found, n_iter = self.lifted(first, hess, grad, emap, bound, u_prev)
             iterations += n_iter
-            if moves is None:
+            if found is None:
                 return None, iterations, math.nan
+            self.taken["lifted"] += 1
+        moves = found
         x1[1:] = moves
         over = np.abs(np.dot(emap, x1))
         over -= bound
         return moves, iterations, max(float(over.max()), 0.0)
+
+    def _cap_now(self) -> int:
+        """The compiled inner QP's iteration cap for the current horizon."""
+        return self._cap if self.max_iter is None else self.max_iter
 
     def _pieces(self, piece: NDArray[np.intp], first: FloatArray, hess: FloatArray,
                 grad: FloatArray, emap: FloatArray, bound: FloatArray,
