@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rmpc_cli.controllers.condensed import CondensedQP
-from rmpc_cli.controllers.lane import SLACK_COLUMN, LaneBound, lateral_errors
+from rmpc_cli.controllers.lane import SLACK_COLUMN, LaneBound, lateral_errors, load_kernel
 from rmpc_cli.controllers.qp import QPData, QPSolution, QPSolver
 from rmpc_cli.model.plant import Bicycle, FloatArray
 from rmpc_cli.references.base import Window, unwrap_near
@@ -152,6 +152,7 @@ class Controller(ABC):
         """Bound the predicted lateral errors by the lane (the solver's structure must carry
         the slack penalty); each step then also logs its largest slack, ``slack_max`` (m)."""
         self.lane = bound
+        load_kernel()  # the compiled soft solve (numba), before the first timed step
         if SLACK_COLUMN not in self.extra_columns:
             self.extra_columns = (*self.extra_columns, SLACK_COLUMN)
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import daqp
@@ -196,13 +197,7 @@ class SoftLane:
         #: how often each way of solving a binding step was taken: ``compiled`` (the
         #: compiled rounds), ``rounds`` (DAQP's rounds), ``lifted`` (the explicit slacks)
         self.taken = {"compiled": 0, "rounds": 0, "lifted": 0}
-        from rmpc_cli.controllers import lanekernel  # numba: only where lane bounds run
-
-        lanekernel.warm_up()
-        self._soft_solve = lanekernel.soft_solve
-        self._not_binding = lanekernel.SOFT_NOT_BINDING
-        self._solved = lanekernel.SOFT_SOLVED
-        self._undecided = lanekernel.SOFT_UNDECIDED
+        self._kernel: ModuleType | None = None  # loaded by the first solve
 
     def _buffers(self, p: int) -> None:
         """The constant parts of the piece QP for horizon p (rows, bounds and tables)."""
@@ -273,19 +268,20 @@ class SoftLane:
             self._buffers(p)
         check = True
         if self.compiled:
+            kernel = self._kernel if self._kernel is not None else self._load()
             moves = np.empty(self.m)
-            status, _, n_iter, slack = self._soft_solve(
+            status, _, n_iter, slack = kernel.soft_solve(
                 first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
                 self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), True,
                 self._piece, moves)
-            if status == self._not_binding:  # numpy's check: the same numbers
+            if status == kernel.SOFT_NOT_BINDING:  # numpy's check: the same numbers
                 return first, iterations, 0.0
-            if status == self._solved:
+            if status == kernel.SOFT_SOLVED:
                 self.taken["compiled"] += 1
                 return moves, iterations + n_iter, slack
             # undecided by the compiled check: numpy's decides (below) and the compiled
             # rounds run from its pieces; a failed compiled solve falls back to DAQP
-            check = status == self._undecided
+            check = status == kernel.SOFT_UNDECIDED
         x1 = self._x1
         x1[1:] = first
         e = np.dot(emap, x1)
@@ -297,13 +293,14 @@ class SoftLane:
         piece = np.subtract(e > 0.0, e < 0.0, dtype=np.intp)  # the side of each error
         piece *= over > VIOLATION_TOL
         if self.compiled and check:
+            kernel = self._kernel if self._kernel is not None else self._load()
             moves = np.empty(self.m)
             self._piece[:] = piece
-            status, _, n_iter, slack = self._soft_solve(
+            status, _, n_iter, slack = kernel.soft_solve(
                 first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
                 self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), False,
                 self._piece, moves)
-            if status == self._solved:
+            if status == kernel.SOFT_SOLVED:
                 self.taken["compiled"] += 1
                 return moves, iterations + n_iter, slack
         found, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
@@ -321,6 +318,11 @@ class SoftLane:
         over = np.abs(np.dot(emap, x1))
         over -= bound
         return moves, iterations, max(float(over.max()), 0.0)
+
+    def _load(self) -> ModuleType:
+        """The compiled solve, loaded (:func:`load_kernel`)."""
+        self._kernel = load_kernel()
+        return self._kernel
 
     def _cap_now(self) -> int:
         """The compiled inner QP's iteration cap for the current horizon."""
@@ -442,6 +444,19 @@ class SoftLane:
             return None, iters
         moves: FloatArray = np.array(x[:m])
         return moves, iters
+
+
+def load_kernel() -> ModuleType:
+    """:mod:`~rmpc_cli.controllers.lanekernel`, imported and its solve compiled or loaded
+    from numba's cache (:func:`~rmpc_cli.controllers.lanekernel.warm_up`). Importing numba
+    takes about 0.2 s and loading the solve from its cache about 0.3 s, so this runs only
+    where lane bounds do: when a controller is given its lane
+    (:meth:`~rmpc_cli.controllers.base.Controller.set_lane`, before the run's first step),
+    or at the first solve; never on the validation or listing paths."""
+    from rmpc_cli.controllers import lanekernel
+
+    lanekernel.warm_up()
+    return lanekernel
 
 
 def declare_cvxpy(lateral: Any, p: int, weights: LaneWeights, bound: Any = None,

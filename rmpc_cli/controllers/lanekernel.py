@@ -55,11 +55,12 @@ _UNIT = 2.0**-53
 
 
 @_compiled
-def _inverse_factor(h: FloatArray, j: FloatArray) -> bool:  # pragma: no cover - compiled
-    """``J = L^{-T}`` (upper triangular, into ``j``) for the Cholesky factor ``H = L L'``;
-    False when a pivot is not positive (relative to H's largest diagonal entry)."""
+def _inverse_factor(h: FloatArray, low: FloatArray,
+                    j: FloatArray) -> bool:  # pragma: no cover - compiled
+    """``J = L^{-T}`` (upper triangular, into ``j``) for the Cholesky factor ``H = L L'``
+    (into ``low``; H's lower triangle is read); False when a pivot is not positive
+    (relative to H's largest diagonal entry)."""
     n = h.shape[0]
-    low = np.zeros((n, n))
     scale = 0.0
     for i in range(n):
         scale = max(scale, abs(h[i, i]))
@@ -101,7 +102,7 @@ def _rotate_columns(j: FloatArray, a: int, b: int, c: float,
 
 
 @_compiled
-def dense_qp(h: FloatArray, f: FloatArray, a: FloatArray, lo: FloatArray, up: FloatArray,
+def dense_qp(h: FloatArray, f: FloatArray, at: FloatArray, lo: FloatArray, up: FloatArray,
              max_iter: int, x: FloatArray,
              lam: FloatArray) -> tuple[int, int]:  # pragma: no cover - compiled
     """Solve ``min 1/2 x'Hx + f'x`` s.t. ``lo <= A x <= up`` (a dual active-set method).
@@ -109,10 +110,11 @@ def dense_qp(h: FloatArray, f: FloatArray, a: FloatArray, lo: FloatArray, up: Fl
     Parameters
     ----------
     h : ndarray, shape (n, n)
-        Symmetric positive definite.
+        Symmetric positive definite (its lower triangle is read).
     f : ndarray, shape (n,)
-    a : ndarray, shape (k, n)
-        The rows.
+    at : ndarray, shape (n, k)
+        The rows transposed (column i is row i: the sweep over the rows for the most
+        violated one then runs along contiguous memory).
     lo, up : ndarray, shape (k,)
         Their bounds (``-inf``/``inf`` for an open side; ``lo <= up``).
     max_iter : int
@@ -143,14 +145,44 @@ def dense_qp(h: FloatArray, f: FloatArray, a: FloatArray, lo: FloatArray, up: Fl
     monotonically and no active set repeats.
     """
     n = h.shape[0]
-    k = a.shape[0]
+    k = at.shape[1]
+    return _qp(h, f, at, lo, up, max_iter, x, lam, *_workspace(n, k))
+
+
+@_compiled
+def _workspace(n: int, k: int) -> tuple[Any, ...]:  # pragma: no cover - compiled
+    """The arrays :func:`_qp` works in, for n unknowns and k rows: the Cholesky factor,
+    J, R, the active rows, their sides and multipliers, which rows are active, six
+    n-vectors and the row products."""
+    return (np.zeros((n, n)), np.empty((n, n)), np.zeros((n + 1, n + 1)),
+            np.empty(n + 1, dtype=np.int64), np.empty(n + 1), np.zeros(n + 1),
+            np.zeros(k, dtype=np.bool_), np.empty((4, n + 1)), np.empty(k))
+
+
+@_compiled
+def _qp(h: FloatArray, f: FloatArray, at: FloatArray, lo: FloatArray, up: FloatArray,
+        max_iter: int, x: FloatArray, lam: FloatArray, low: FloatArray, j: FloatArray,
+        big: FloatArray, act: np.ndarray, side: FloatArray, mult: FloatArray,
+        active: np.ndarray, vec: FloatArray,
+        prod: FloatArray) -> tuple[int, int]:  # pragma: no cover - compiled
+    """:func:`dense_qp` in the work arrays of :func:`_workspace` (reset here)."""
+    n = h.shape[0]
+    k = at.shape[1]
     for i in range(k):
         lam[i] = 0.0
-    j = np.empty((n, n))
-    if not _inverse_factor(h, j):
+        active[i] = False
+    for r in range(n + 1):
+        mult[r] = 0.0
+        for c in range(n + 1):
+            big[r, c] = 0.0
+    if not _inverse_factor(h, low, j):
         return QP_NOT_CONVEX, 0
-    # the unconstrained minimum x = -H^{-1} f = -J J' f
-    t = np.zeros(n)
+    normal = vec[0]
+    d = vec[1]
+    z = vec[2]
+    r_step = vec[3]
+    # the unconstrained minimum x = -H^{-1} f = -J J' f (t: J' f, in z)
+    t = z
     for c in range(n):
         s = 0.0
         for r in range(n):
@@ -161,28 +193,26 @@ def dense_qp(h: FloatArray, f: FloatArray, a: FloatArray, lo: FloatArray, up: Fl
         for c in range(n):
             s -= j[r, c] * t[c]
         x[r] = s
-    big = np.zeros((n + 1, n + 1))  # R, upper triangular in its first q columns
-    act = np.empty(n + 1, dtype=np.int64)  # active row of each column of R
-    side = np.empty(n + 1)  # +1: the row's lower side (a x >= lo), -1: its upper side
-    mult = np.zeros(n + 1)  # the active rows' multipliers (>= 0)
-    active = np.zeros(k, dtype=np.bool_)
-    normal = np.empty(n)
-    d = np.empty(n)
-    z = np.empty(n)
-    r_step = np.empty(n + 1)
+    # big: R, upper triangular in its first q columns; act: the active row of each of its
+    # columns; side: +1 for a row's lower side (a x >= lo), -1 for its upper side; mult:
+    # the active rows' multipliers (>= 0)
     q = 0
     iterations = 0
     while True:
-        # the most violated row
+        # the most violated row (the products A x column by column: contiguous sweeps)
+        for i in range(k):
+            prod[i] = 0.0
+        for c in range(n):
+            xc = x[c]
+            for i in range(k):
+                prod[i] += at[c, i] * xc
         pick = -1
         pick_side = 0.0
         worst = _PRIMAL_TOL
         for i in range(k):
             if active[i]:
                 continue
-            s = 0.0
-            for c in range(n):
-                s += a[i, c] * x[c]
+            s = prod[i]
             v = lo[i] - s
             if v > worst:
                 worst, pick, pick_side = v, i, 1.0
@@ -193,7 +223,7 @@ def dense_qp(h: FloatArray, f: FloatArray, a: FloatArray, lo: FloatArray, up: Fl
             break
         rhs = lo[pick] if pick_side > 0.0 else -up[pick]
         for c in range(n):
-            normal[c] = pick_side * a[pick, c]
+            normal[c] = pick_side * at[c, pick]
         new_mult = 0.0
         while True:  # steps towards the picked row until it is added
             iterations += 1
@@ -324,22 +354,23 @@ def soft_rounds(piece: np.ndarray, hess: FloatArray, grad: FloatArray, emap: Flo
     m = hess.shape[0]
     q = bound.shape[0]
     k = 2 * m + q
-    a = np.zeros((k, m))
+    at = np.zeros((m, k))  # the rows, transposed: box, rate, one per step
     lo = np.empty(k)
     up = np.empty(k)
     for i in range(m):
-        a[i, i] = 1.0
+        at[i, i] = 1.0
         lo[i] = -beta_max
         up[i] = beta_max
         for c in range(m):
-            a[m + i, c] = diff[i, c]
+            at[c, m + i] = diff[i, c]
         lo[m + i] = -dbeta_max
         up[m + i] = dbeta_max
     lo[m] = u_prev - dbeta_max  # the first move is U_0 - u_prev
     up[m] = dbeta_max + u_prev
     for i in range(q):
         for c in range(m):
-            a[2 * m + i, c] = emap[i, c + 1]
+            at[c, 2 * m + i] = emap[i, c + 1]
+    work = _workspace(m, k)
     h = np.empty((m, m))
     f = np.empty(m)
     lam = np.empty(k)
@@ -375,7 +406,7 @@ def soft_rounds(piece: np.ndarray, hess: FloatArray, grad: FloatArray, emap: Flo
                 wg = w * gr
                 for c in range(m):
                     h[r, c] += wg * emap[i, c + 1]
-        status, iters = dense_qp(h, f, a, lo, up, max_iter, moves, lam)
+        status, iters = _qp(h, f, at, lo, up, max_iter, moves, lam, *work)
         total += iters
         if status != QP_OPTIMAL:
             return status, rounds, total

@@ -39,7 +39,7 @@ pytestmark = pytest.mark.integration
 
 LINUX = sys.platform.startswith("linux")
 ROOT = Path(__file__).resolve().parents[2]  # so that ``tests.helpers`` imports
-HEAVY = ("cvxpy", "scipy", "matplotlib")
+HEAVY = ("cvxpy", "scipy", "matplotlib", "numba")
 
 
 def task_data(solver: str = "default", duration: float = 2.0, alpha: float = 1.0,
