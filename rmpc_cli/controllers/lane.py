@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from rmpc_cli.model.plant import FloatArray
 from rmpc_cli.references.base import Reference, StationWindow, Window
+from rmpc_cli.references.tracker import PathReference
 
 #: a bound counts as violated (and gets a slack) when ``|e_i|`` exceeds it by more than this, m
 VIOLATION_TOL = 1e-9
@@ -43,6 +44,8 @@ VIOLATION_TOL = 1e-9
 _OK_FLAGS = (1, 2)
 #: the name of the per-step log column (m): the largest slack of the step's solution
 SLACK_COLUMN = "slack_max"
+#: :mod:`~rmpc_cli.controllers.lanekernel` once loaded (:func:`load_kernel`)
+_KERNEL: list[ModuleType] = []
 
 
 @dataclass(frozen=True)
@@ -74,9 +77,13 @@ class LaneBound:
     """
 
     def __init__(self, allowed: Callable[[FloatArray], FloatArray | None],
-                 margin: float) -> None:
+                 margin: float, steps: tuple[FloatArray, FloatArray] | None = None) -> None:
         self._allowed = allowed
         self.margin = float(margin)
+        # the bound as a step function of the arc length, where the reference has one:
+        # each value the same two subtractions ``(h - w / 2) - margin`` as the general
+        # path, so the same bits, for a search and a take instead of four numpy calls
+        self._steps = None if steps is None else (steps[0], steps[1] - self.margin)
 
     def half_width(self, stations: FloatArray) -> FloatArray:
         """The allowed half-width ``h`` (m) at arc lengths ``stations`` (m)."""
@@ -90,6 +97,11 @@ class LaneBound:
         if type(window) is not StationWindow:
             raise TypeError("lane bounds need the window's stations: make the tracker with"
                             " stations=True")
+        if self._steps is not None:
+            edges, values = self._steps
+            found: FloatArray = values.take(np.searchsorted(edges, window.stations,
+                                                            side="right"))
+            return found
         bound: FloatArray = self.half_width(window.stations) - self.margin
         return bound
 
@@ -99,7 +111,9 @@ def lane_bound(reference: Reference, vehicle_width: float, margin: float) -> Lan
     def allowed(s: FloatArray) -> FloatArray | None:
         return reference.allowed_half_width(s, vehicle_width)
 
-    return LaneBound(allowed, margin)
+    steps = (reference.allowed_steps(vehicle_width) if isinstance(reference, PathReference)
+             else None)
+    return LaneBound(allowed, margin, steps)
 
 
 def narrowest_allowed(reference: Reference, vehicle_width: float, s_end: float,
@@ -197,7 +211,6 @@ class SoftLane:
         #: how often each way of solving a binding step was taken: ``compiled`` (the
         #: compiled rounds), ``rounds`` (DAQP's rounds), ``lifted`` (the explicit slacks)
         self.taken = {"compiled": 0, "rounds": 0, "lifted": 0}
-        self._kernel: ModuleType | None = None  # loaded by the first solve
 
     def _buffers(self, p: int) -> None:
         """The constant parts of the piece QP for horizon p (rows, bounds and tables)."""
@@ -268,7 +281,7 @@ class SoftLane:
             self._buffers(p)
         check = True
         if self.compiled:
-            kernel = self._kernel if self._kernel is not None else self._load()
+            kernel = _KERNEL[0] if _KERNEL else load_kernel()
             moves = np.empty(self.m)
             status, _, n_iter, slack = kernel.soft_solve(
                 first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
@@ -293,7 +306,7 @@ class SoftLane:
         piece = np.subtract(e > 0.0, e < 0.0, dtype=np.intp)  # the side of each error
         piece *= over > VIOLATION_TOL
         if self.compiled and check:
-            kernel = self._kernel if self._kernel is not None else self._load()
+            kernel = _KERNEL[0] if _KERNEL else load_kernel()
             moves = np.empty(self.m)
             self._piece[:] = piece
             status, _, n_iter, slack = kernel.soft_solve(
@@ -318,11 +331,6 @@ class SoftLane:
         over = np.abs(np.dot(emap, x1))
         over -= bound
         return moves, iterations, max(float(over.max()), 0.0)
-
-    def _load(self) -> ModuleType:
-        """The compiled solve, loaded (:func:`load_kernel`)."""
-        self._kernel = load_kernel()
-        return self._kernel
 
     def _cap_now(self) -> int:
         """The compiled inner QP's iteration cap for the current horizon."""
@@ -453,10 +461,12 @@ def load_kernel() -> ModuleType:
     where lane bounds do: when a controller is given its lane
     (:meth:`~rmpc_cli.controllers.base.Controller.set_lane`, before the run's first step),
     or at the first solve; never on the validation or listing paths."""
-    from rmpc_cli.controllers import lanekernel
+    if not _KERNEL:
+        from rmpc_cli.controllers import lanekernel
 
-    lanekernel.warm_up()
-    return lanekernel
+        lanekernel.warm_up()
+        _KERNEL.append(lanekernel)
+    return _KERNEL[0]
 
 
 def declare_cvxpy(lateral: Any, p: int, weights: LaneWeights, bound: Any = None,

@@ -283,3 +283,17 @@ class PathReference:
     def allowed_half_width(self, s: FloatArray, vehicle_width: float) -> FloatArray:
         """Half the lane (:meth:`lane_half_width`) minus half the car (m), at ``s`` (m)."""
         return self.lane_half_width(s) - 0.5 * vehicle_width
+
+    def allowed_steps(self, vehicle_width: float) -> tuple[FloatArray, FloatArray] | None:
+        """:meth:`allowed_half_width` as a step function: edges (k,) (m) and values (k + 1,)
+        (m) such that ``values[searchsorted(edges, s, side="right")]`` is
+        ``allowed_half_width(s, vehicle_width)`` bit for bit (each value is the same
+        subtraction of the same half-width); None where the lanes are out of order or
+        overlap (then only :meth:`allowed_half_width` answers)."""
+        if not self.lanes:
+            return np.empty(0), np.array([0.5 * self.lane_width]) - 0.5 * vehicle_width
+        table = self._lane_table
+        if table is None:
+            return None
+        edges, halves = table
+        return edges, halves - 0.5 * vehicle_width

@@ -569,3 +569,27 @@ def test_narrowest_allowed_half_width() -> None:
     assert narrowest_allowed(ref, 1.8, 10.0) == pytest.approx(3.5 / 2 - 0.9)
     step = resolve(make_spec(), Path()).reference
     assert narrowest_allowed(step, 1.8, 10.0) is None
+
+
+@pytest.mark.parametrize("reference", [{"shape": "double_lane_change"}, NARROW,
+                                       {"shape": "circle"}])
+def test_the_bound_by_its_step_table_is_the_allowed_half_width_bit_for_bit(
+        reference: dict[str, Any]) -> None:
+    """The bound of :func:`lane_bound` (a search in the reference's step table) equals
+    ``allowed_half_width(s) - margin`` bit for bit: at random stations, at every lane edge
+    and next to it, past the end and at NaN."""
+    ref = resolve(make_spec(controller={**REVISED, "model": "position"},
+                            reference=reference), Path()).reference
+    fast = lane_bound(ref, 1.8, 0.05)
+    assert fast._steps is not None  # the table is used, so the test compares two ways
+    edges = fast._steps[0]
+    rng = np.random.default_rng(4)
+    stations = np.concatenate([rng.uniform(-5.0, 400.0, 500), edges,
+                               np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf),
+                               [0.0, 1e6, np.nan]])
+    window = StationWindow(points=np.zeros((len(stations), 2)),
+                           headings=np.zeros(len(stations)), stations=stations)
+    expected = ref.allowed_half_width(stations, 1.8) - 0.05
+    assert fast(window).tobytes() == expected.tobytes()
+    general = LaneBound(lambda s: ref.allowed_half_width(s, 1.8), 0.05)
+    assert general(window).tobytes() == expected.tobytes()

@@ -10,7 +10,9 @@ run, and a fresh process loads the compiled code from numba's cache.
 
 from __future__ import annotations
 
+import copy
 import json
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -298,7 +300,8 @@ def test_a_failed_compiled_solve_falls_back_to_daqp_then_lifted(
 
 def test_a_binding_closed_loop_step_takes_the_compiled_path() -> None:
     """The car 1 m off the 4 cm band (the window no move can bring inside): the step is
-    solved by the compiled rounds, with one compiled signature for every call."""
+    solved by the compiled rounds, with one compiled signature for every call, and the
+    controller still deep-copies and pickles."""
     spec = make_spec(controller={**REVISED, "model": "position", "lane": {"enabled": True}},
                      reference=NARROW)
     resolved = resolve(spec, Path())
@@ -317,6 +320,10 @@ def test_a_binding_closed_loop_step_takes_the_compiled_path() -> None:
     assert result.extra[0] > 0.5
     assert lane.taken == {"compiled": 1, "rounds": 0, "lifted": 0}
     assert len(lanekernel.soft_solve.signatures) == 1  # type: ignore[attr-defined]
+    # the controller holds no compiled object: it still copies and pickles
+    twin = copy.deepcopy(ctrl)
+    assert twin.step(state, window).beta == result.beta
+    assert pickle.loads(pickle.dumps(lane)).taken == lane.taken
 
 
 # ------------------------------------------------------------- imports and the cache
