@@ -147,6 +147,18 @@ def penalty(weights: LaneWeights, over: FloatArray) -> float:
     return weights.l1 * float(np.sum(s)) + weights.l2 * float(np.dot(s, s))
 
 
+def penalty_at(weights: LaneWeights, emap: FloatArray, moves: FloatArray,
+               bound: FloatArray) -> float:
+    """:func:`penalty` of ``excess(emap, moves, bound)``: compiled where the compiled code
+    is loaded (:func:`load_kernel`) and every step is clearly inside or outside its bound
+    (0.0 where none is beyond, as numpy's), else by numpy."""
+    if _KERNEL:
+        found: float = _KERNEL[0].penalty_at(emap, moves, bound, weights.l1, weights.l2)
+        if found >= 0.0:
+            return found
+    return penalty(weights, excess(emap, moves, bound))
+
+
 class SoftLane:
     """The fast path's soft-constrained QP, solved exactly over the moves ``U`` (m,) alone.
 

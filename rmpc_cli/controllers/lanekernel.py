@@ -493,13 +493,43 @@ def slack_of(emap: FloatArray, bound: FloatArray,
     return worst
 
 
+@_compiled
+def penalty_at(emap: FloatArray, moves: FloatArray, bound: FloatArray, l1: float,
+               l2: float) -> float:  # pragma: no cover - compiled
+    """The slack penalty ``l1 sum(s) + l2 sum(s^2)`` of the least slacks
+    ``s_i = max(|e_i| - b_i, 0)`` at ``moves`` (m,), for ``e = emap [1; moves]``; -1.0 when
+    some ``|e_i| - b_i`` is within its rounding error bound of 0 (see :func:`soft_solve`),
+    so that the caller's numpy decides. Where every step is clearly inside its bound the
+    penalty is 0.0, as numpy's."""
+    m = moves.shape[0]
+    gamma = 2.0 * (m + 2) * _UNIT * 1.01
+    total = 0.0
+    squares = 0.0
+    for i in range(bound.shape[0]):
+        s = emap[i, 0]
+        mag = abs(s)
+        for c in range(m):
+            term = emap[i, c + 1] * moves[c]
+            s += term
+            mag += abs(term)
+        over = abs(s) - bound[i]
+        err = gamma * (mag + abs(bound[i])) + 1e-300
+        if over < -err:
+            continue
+        if over <= err:
+            return -1.0
+        total += over
+        squares += over * over
+    return l1 * total + l2 * squares
+
+
 _warm: list[bool] = []
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) :func:`soft_solve` with the argument types
-    :class:`SoftLane` passes, on a tiny problem, once per process: so that no controller
-    step pays for it."""
+    """Compile (or load from numba's cache) :func:`soft_solve` and :func:`penalty_at` with
+    the argument types their callers pass, on a tiny problem, once per process: so that no
+    controller step pays for it."""
     if _warm:
         return
     _warm.append(True)
@@ -513,3 +543,4 @@ def warm_up() -> None:
     moves = np.empty(1)
     soft_solve(first, hess, grad, emap, bound, 0.0, np.eye(1), 1.0, 1.0, weights, 1e-9, 10,
                True, piece, moves)
+    penalty_at(emap, first, bound, 1.0, 1.0)

@@ -52,7 +52,13 @@ from rmpc_cli.controllers.base import (
 )
 from rmpc_cli.controllers.condensed import CondensedQP, Horizon
 from rmpc_cli.controllers.kernels import PositionKernel, normal_offset
-from rmpc_cli.controllers.lane import LaneBound, LaneWeights, excess, lateral_errors, penalty
+from rmpc_cli.controllers.lane import (
+    LaneBound,
+    LaneWeights,
+    lateral_errors,
+    penalty,
+    penalty_at,
+)
 from rmpc_cli.controllers.qp import QPSolution, QPSolver
 from rmpc_cli.controllers.residuals import Residuals
 from rmpc_cli.model.plant import Bicycle, FloatArray
@@ -337,9 +343,9 @@ class SQP:
             if it > 1:  # from the maps at ``moves``, before the trial's replace them
                 if hu is None:
                     hu = np.dot(hess, moves)
-                    pen = penalty(lane, excess(emap, moves, bound))
+                    pen = penalty_at(lane, emap, moves, bound)
                     current = self._cost(moves, hu, grad, free, u_prev) + pen
-                model = penalty(lane, excess(emap, new, bound))  # P_lin at the QP solution
+                model = penalty_at(lane, emap, new, bound)  # P_lin at the QP solution
                 slope = min(float(np.dot(hu + grad, direction)) + (model - pen), 0.0)
             trial_moves = new
             maps = res.maps(trial_moves)
@@ -350,7 +356,7 @@ class SQP:
             if it > 1:
                 tol = 1e-13 * (1.0 + abs(current))  # round-off of the cost near optimum
                 hu_t = np.dot(hess_t, trial_moves)
-                pen_t = penalty(lane, excess(emap_t, trial_moves, bound))
+                pen_t = penalty_at(lane, emap_t, trial_moves, bound)
                 trial = self._cost(trial_moves, hu_t, grad_t, free_t, u_prev) + pen_t
                 if trial > current + ARMIJO * slope + tol:
                     if unset:
@@ -363,7 +369,7 @@ class SQP:
                     hess_t, grad_t, free_t = qp.finish_with_free(maps, u_prev)
                     emap_t = lateral_errors(maps[:p], scale)
                     hu_t = np.dot(hess_t, trial_moves)
-                    pen_t = penalty(lane, excess(emap_t, trial_moves, bound))
+                    pen_t = penalty_at(lane, emap_t, trial_moves, bound)
                     trial = self._cost(trial_moves, hu_t, grad_t, free_t, u_prev) + pen_t
                 current = trial
             moves, hess, grad, free, emap, hu, pen = (trial_moves, hess_t, grad_t, free_t,

@@ -25,7 +25,16 @@ import pytest
 from rmpc_cli.controllers import lanekernel
 from rmpc_cli.controllers.base import STATUS_OK, HorizonController
 from rmpc_cli.controllers.condensed import CondensedQP
-from rmpc_cli.controllers.lane import LaneWeights, SoftLane, excess, lane_bound, lateral_errors
+from rmpc_cli.controllers.lane import (
+    LaneWeights,
+    SoftLane,
+    excess,
+    lane_bound,
+    lateral_errors,
+    load_kernel,
+    penalty,
+    penalty_at,
+)
 from rmpc_cli.execution.experiment import resolve
 from rmpc_cli.loop.factories import build_controller
 from rmpc_cli.model.plant import FloatArray
@@ -324,6 +333,39 @@ def test_a_binding_closed_loop_step_takes_the_compiled_path() -> None:
     twin = copy.deepcopy(ctrl)
     assert twin.step(state, window).beta == result.beta
     assert pickle.loads(pickle.dumps(lane)).taken == lane.taken
+
+
+def test_the_compiled_penalty_is_numpys() -> None:
+    """:func:`lane.penalty_at` (the SQP's merit): exactly 0.0 where every step is inside
+    its bound, numpy's to 1e-12 (relative) where some are beyond, and numpy's own number
+    where a step sits on its bound (the compiled check cannot tell: numpy decides)."""
+    load_kernel()
+    rng = np.random.default_rng(9)
+    weights = LaneWeights(100.0, 10.0)
+    inside = beyond = edge = 0
+    for _ in range(300):
+        m, p = int(rng.integers(1, 7)), int(rng.integers(1, 41))
+        emap = rng.normal(size=(p, m + 1)) * 0.1
+        moves = rng.normal(size=m) * 0.2
+        e = emap @ np.concatenate([[1.0], moves])
+        bound = np.abs(e) * rng.uniform(0.5, 1.5, p)
+        if rng.random() < 0.3:
+            bound = np.abs(e) + 0.05
+        if rng.random() < 0.2:
+            bound[0] = abs(float(emap[0] @ np.concatenate([[1.0], moves])))  # on the edge
+        expected = penalty(weights, excess(emap, moves, bound))
+        found = penalty_at(weights, emap, moves, bound)
+        compiled = lanekernel.penalty_at(emap, moves, bound, 100.0, 10.0)
+        if expected == 0.0 and compiled == 0.0:
+            inside += 1
+            assert found == 0.0
+        elif compiled < 0.0:
+            edge += 1
+            assert found == expected
+        else:
+            beyond += 1
+            assert found == pytest.approx(expected, rel=1e-12)
+    assert min(inside, beyond, edge) >= 20
 
 
 # ------------------------------------------------------------- imports and the cache
