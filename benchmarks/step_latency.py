@@ -11,6 +11,8 @@ The lane table (``--lane-only`` prints it alone) times every controller with and
 ``controller.lane`` (docs/lane.md) at p = 20 and 40, noise 0.05 on y, in two conditions: the
 double lane change at the default lane settings (the study's condition), and the track in a
 4 cm band (``lane_width`` 1.88 m for the 1.8 m car), where the bound binds on most steps.
+The compiled soft solve (numba, docs/lane.md) is loaded or compiled when the controller gets
+its lane, before the first step, and the warm-up steps are dropped besides.
 """
 
 from __future__ import annotations
@@ -294,7 +296,7 @@ def machine() -> None:
     print(f"cpu: {cpu}  ({len(__import__('os').sched_getaffinity(0))} cores usable, "
           f"load avg {load})")
     print(f"numpy {np.__version__}  daqp {version('daqp')}  cvxpy {cvxpy.__version__}  "
-          f"clarabel {version('clarabel')}  osqp {version('osqp')}")
+          f"clarabel {version('clarabel')}  osqp {version('osqp')}  numba {version('numba')}")
 
 
 def main(argv: list[str] | None = None) -> int:
