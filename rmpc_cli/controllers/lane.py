@@ -36,7 +36,6 @@ from numpy.typing import NDArray
 
 from rmpc_cli.model.plant import FloatArray
 from rmpc_cli.references.base import Reference, StationWindow, Window
-from rmpc_cli.references.tracker import PathReference
 
 #: a bound counts as violated (and gets a slack) when ``|e_i|`` exceeds it by more than this, m
 VIOLATION_TOL = 1e-9
@@ -110,6 +109,8 @@ def lane_bound(reference: Reference, vehicle_width: float, margin: float) -> Lan
     """The :class:`LaneBound` of a path reference for a car ``vehicle_width`` m wide."""
     def allowed(s: FloatArray) -> FloatArray | None:
         return reference.allowed_half_width(s, vehicle_width)
+
+    from rmpc_cli.references.tracker import PathReference  # loaded with any path (scipy)
 
     steps = (reference.allowed_steps(vehicle_width) if isinstance(reference, PathReference)
              else None)
