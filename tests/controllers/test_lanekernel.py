@@ -214,6 +214,40 @@ def test_compiled_soft_solve_equals_lifted_and_daqp_rounds_on_random_windows(
     assert infeasible >= 15
 
 
+def test_a_step_on_its_bound_is_left_to_numpys_check() -> None:
+    """A step whose error sits on its bound (within the rounding the compiled check cannot
+    rule out): numpy's check decides, as before the compiled code. With nothing else beyond
+    its bound the bound-free solution comes back with numpy's slack; with another step
+    clearly beyond, the compiled rounds start from numpy's pieces and solve it."""
+    load_kernel()
+    rng = np.random.default_rng(11)
+    m, p = 4, 20
+    hess, grad, emap, _, u_prev = random_qp(rng, m, p, 0.08)
+    first, iters = unconstrained(hess, grad, 0.3, 0.08, u_prev)
+    e = emap @ np.concatenate([[1.0], first])
+    on_edge = np.abs(e) + 1.0
+    on_edge[3] = abs(float(e[3]))  # |e_3| - b_3 is 0 (or a rounding from it)
+    piece = np.zeros(p, dtype=np.int64)
+    status = lanekernel.soft_solve(first, hess, grad, emap, on_edge, u_prev,
+                                   np.eye(m) - np.eye(m, k=-1), 0.3, 0.08, np.ones((3, p)),
+                                   1e-9, 500, True, piece, np.empty(m))[0]
+    assert status == lanekernel.SOFT_UNDECIDED
+    lane = SoftLane(m, 0.3, 0.08, LaneWeights(100.0, 10.0))
+    moves, _, slack = lane.solve(first, iters, hess, grad, emap, on_edge, u_prev)
+    assert moves is first
+    assert slack == max(float(np.max(np.abs(emap @ np.concatenate([[1.0], first]))
+                                     - on_edge)), 0.0)
+    assert lane.taken == {"compiled": 0, "rounds": 0, "lifted": 0}
+    beyond = on_edge.copy()
+    beyond[7] = 0.5 * abs(float(e[7]))  # clearly violated
+    compiled, slack, rounds, _, lifted, took = three_ways(lane, first, iters, hess, grad,
+                                                          emap, beyond, u_prev)
+    assert took == {"compiled": 1, "rounds": 0, "lifted": 0}
+    assert np.max(np.abs(compiled - rounds)) <= TOL
+    assert np.max(np.abs(compiled - lifted)) <= TOL
+    assert slack > 0.0
+
+
 def recorded_windows(model: str, p: int, steps: int = 60) -> tuple[SoftLane, list[Any]]:
     """The soft QPs of a closed loop in the 4 cm band (noise 0.05): each step's bound-free
     solution, condensed QP, lateral map, bound and last input."""
