@@ -170,7 +170,7 @@ class SoftLane:
     image below (``N``). Given each step's piece, the problem restricted to those pieces is a
     QP in ``U`` only (the pieces' quadratics folded into ``H`` and ``f``, one row per step
     keeping ``e_i`` in its piece: ``[-b - a, b - a]``, ``[b - a, inf)`` or ``(-inf, -b - a]``
-    on ``g_i U`` for ``e_i = a_i + g_i U``), which DAQP solves with m unknowns. Its solution
+    on ``g_i U`` for ``e_i = a_i + g_i U``), a QP with m unknowns. Its solution
     solves the soft problem when no step's row is held at the band's edge by a multiplier
     above ``l1`` (the subgradient of ``phi`` there is ``[0, l1]``): otherwise those steps
     move to the neighbouring piece and the QP is solved again. Each move lowers the cost
@@ -181,8 +181,14 @@ class SoftLane:
     When no bound is violated by the bound-free solution, that solution is the soft
     problem's (it is feasible with zero slack, and no slack can lower the cost below the
     bound-free minimum): it is returned as is, so runs whose bounds never bind are bit for bit
-    those without lane bounds. Should the rounds not settle (degenerate ties) or DAQP fail,
-    the lifted QP with explicit slacks is solved instead (:meth:`lifted`).
+    those without lane bounds.
+
+    The check and the rounds run compiled (:mod:`~rmpc_cli.controllers.lanekernel`, with
+    its dense dual active-set QP as the inner QP; docs/lane.md, section 3). Should its QP
+    fail (iteration cap, a matrix not positive definite, infeasible rows) or its rounds not
+    settle, the same rounds run with DAQP as the inner QP (:meth:`_pieces`, the code before
+    the compiled one), and should those fail too, the lifted QP with explicit slacks
+    (:meth:`lifted`).
 
     Parameters
     ----------
@@ -285,7 +291,8 @@ class SoftLane:
         moves : ndarray (m,) or None
             The solution (``first`` itself when no bound is violated), None when DAQP fails.
         iterations : int
-            DAQP's iterations over every solve.
+            The QP iterations over every solve (DAQP's, and the compiled QP's: rows
+            added and dropped).
         slack_max : float
             The largest slack ``max(|e_i| - b_i, 0)`` at the solution, m.
         """
@@ -308,6 +315,7 @@ class SoftLane:
             # undecided by the compiled check: numpy's decides (below) and the compiled
             # rounds run from its pieces; a failed compiled solve falls back to DAQP
             check = status == kernel.SOFT_UNDECIDED
+            iterations += n_iter
         x1 = self._x1
         x1[1:] = first
         e = np.dot(emap, x1)
@@ -326,9 +334,10 @@ class SoftLane:
                 first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
                 self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), False,
                 self._piece, moves)
+            iterations += n_iter
             if status == kernel.SOFT_SOLVED:
                 self.taken["compiled"] += 1
-                return moves, iterations + n_iter, slack
+                return moves, iterations, slack
         found, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
         iterations += n_iter
         if found is not None:
