@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import daqp
@@ -42,6 +43,8 @@ VIOLATION_TOL = 1e-9
 _OK_FLAGS = (1, 2)
 #: the name of the per-step log column (m): the largest slack of the step's solution
 SLACK_COLUMN = "slack_max"
+#: :mod:`~rmpc_cli.controllers.lanekernel` once loaded (:func:`load_kernel`)
+_KERNEL: list[ModuleType] = []
 
 
 @dataclass(frozen=True)
@@ -73,9 +76,13 @@ class LaneBound:
     """
 
     def __init__(self, allowed: Callable[[FloatArray], FloatArray | None],
-                 margin: float) -> None:
+                 margin: float, steps: tuple[FloatArray, FloatArray] | None = None) -> None:
         self._allowed = allowed
         self.margin = float(margin)
+        # the bound as a step function of the arc length, where the reference has one:
+        # each value the same two subtractions ``(h - w / 2) - margin`` as the general
+        # path, so the same bits, for a search and a take instead of four numpy calls
+        self._steps = None if steps is None else (steps[0], steps[1] - self.margin)
 
     def half_width(self, stations: FloatArray) -> FloatArray:
         """The allowed half-width ``h`` (m) at arc lengths ``stations`` (m)."""
@@ -89,6 +96,11 @@ class LaneBound:
         if type(window) is not StationWindow:
             raise TypeError("lane bounds need the window's stations: make the tracker with"
                             " stations=True")
+        if self._steps is not None:
+            edges, values = self._steps
+            found: FloatArray = values.take(np.searchsorted(edges, window.stations,
+                                                            side="right"))
+            return found
         bound: FloatArray = self.half_width(window.stations) - self.margin
         return bound
 
@@ -98,7 +110,11 @@ def lane_bound(reference: Reference, vehicle_width: float, margin: float) -> Lan
     def allowed(s: FloatArray) -> FloatArray | None:
         return reference.allowed_half_width(s, vehicle_width)
 
-    return LaneBound(allowed, margin)
+    from rmpc_cli.references.tracker import PathReference  # loaded with any path (scipy)
+
+    steps = (reference.allowed_steps(vehicle_width) if isinstance(reference, PathReference)
+             else None)
+    return LaneBound(allowed, margin, steps)
 
 
 def narrowest_allowed(reference: Reference, vehicle_width: float, s_end: float,
@@ -132,6 +148,18 @@ def penalty(weights: LaneWeights, over: FloatArray) -> float:
     return weights.l1 * float(np.sum(s)) + weights.l2 * float(np.dot(s, s))
 
 
+def penalty_at(weights: LaneWeights, emap: FloatArray, moves: FloatArray,
+               bound: FloatArray) -> float:
+    """:func:`penalty` of ``excess(emap, moves, bound)``: compiled where the compiled code
+    is loaded (:func:`load_kernel`) and every step is clearly inside or outside its bound
+    (0.0 where none is beyond, as numpy's), else by numpy."""
+    if _KERNEL:
+        found: float = _KERNEL[0].penalty_at(emap, moves, bound, weights.l1, weights.l2)
+        if found >= 0.0:
+            return found
+    return penalty(weights, excess(emap, moves, bound))
+
+
 class SoftLane:
     """The fast path's soft-constrained QP, solved exactly over the moves ``U`` (m,) alone.
 
@@ -142,7 +170,7 @@ class SoftLane:
     image below (``N``). Given each step's piece, the problem restricted to those pieces is a
     QP in ``U`` only (the pieces' quadratics folded into ``H`` and ``f``, one row per step
     keeping ``e_i`` in its piece: ``[-b - a, b - a]``, ``[b - a, inf)`` or ``(-inf, -b - a]``
-    on ``g_i U`` for ``e_i = a_i + g_i U``), which DAQP solves with m unknowns. Its solution
+    on ``g_i U`` for ``e_i = a_i + g_i U``), a QP with m unknowns. Its solution
     solves the soft problem when no step's row is held at the band's edge by a multiplier
     above ``l1`` (the subgradient of ``phi`` there is ``[0, l1]``): otherwise those steps
     move to the neighbouring piece and the QP is solved again. Each move lowers the cost
@@ -153,8 +181,14 @@ class SoftLane:
     When no bound is violated by the bound-free solution, that solution is the soft
     problem's (it is feasible with zero slack, and no slack can lower the cost below the
     bound-free minimum): it is returned as is, so runs whose bounds never bind are bit for bit
-    those without lane bounds. Should the rounds not settle (degenerate ties) or DAQP fail,
-    the lifted QP with explicit slacks is solved instead (:meth:`lifted`).
+    those without lane bounds.
+
+    The check and the rounds run compiled (:mod:`~rmpc_cli.controllers.lanekernel`, with
+    its dense dual active-set QP as the inner QP; docs/lane.md, section 3). Should its QP
+    fail (iteration cap, a matrix not positive definite, infeasible rows) or its rounds not
+    settle, the same rounds run with DAQP as the inner QP (:meth:`_pieces`, the code before
+    the compiled one), and should those fail too, the lifted QP with explicit slacks
+    (:meth:`lifted`).
 
     Parameters
     ----------
@@ -177,16 +211,25 @@ class SoftLane:
                  weights: LaneWeights, diff: FloatArray | None = None,
                  row_scale: FloatArray | None = None) -> None:
         self.m = m
-        self.beta_max = beta_max
-        self.dbeta_max = dbeta_max
+        self.beta_max = float(beta_max)
+        self.dbeta_max = float(dbeta_max)
         self.weights = weights
-        self._diff = np.eye(m) - np.eye(m, k=-1) if diff is None else diff
+        self._diff = np.ascontiguousarray(np.eye(m) - np.eye(m, k=-1) if diff is None else diff,
+                                          dtype=float)
         # the slack weights per row (scalars unless scaled per row)
         self._l1: Any = weights.l1 if row_scale is None else weights.l1 * row_scale
         self._l2: Any = weights.l2 if row_scale is None else weights.l2 * row_scale
         # a multiplier above this moves a step across the band's edge
         self._edge = self._l1 * (1.0 + 1e-9) + 1e-12
         self._p = -1
+        #: solve the rounds compiled (:mod:`~rmpc_cli.controllers.lanekernel`); False: by
+        #: DAQP, as before it (the tests' oracle)
+        self.compiled = True
+        #: the compiled inner QP's iteration cap (None: 10 (2 m + q) + 50 for q rows)
+        self.max_iter: int | None = None
+        #: how often each way of solving a binding step was taken: ``compiled`` (the
+        #: compiled rounds), ``rounds`` (DAQP's rounds), ``lifted`` (the explicit slacks)
+        self.taken = {"compiled": 0, "rounds": 0, "lifted": 0}
 
     def _buffers(self, p: int) -> None:
         """The constant parts of the piece QP for horizon p (rows, bounds and tables)."""
@@ -216,6 +259,12 @@ class SoftLane:
         self._sides = np.array([[-1.0], [1.0]])       # N's and P's edge: -b and b
         self._l1_sides = np.vstack([np.broadcast_to(-self._l1, (1, p)),
                                     np.broadcast_to(self._l1, (1, p))])
+        # the compiled solve's per-row l1, l2 and edge, and its pieces
+        self._weights = np.ascontiguousarray(np.vstack([
+            np.broadcast_to(self._l1, (p,)), np.broadcast_to(self._l2, (p,)),
+            np.broadcast_to(self._edge, (p,))]), dtype=float)
+        self._piece = np.zeros(p, dtype=np.int64)
+        self._cap = 10 * (2 * m + p) + 50
 
     def solve(self, first: FloatArray, iterations: int, hess: FloatArray, grad: FloatArray,
               emap: FloatArray, bound: FloatArray,
@@ -242,13 +291,31 @@ class SoftLane:
         moves : ndarray (m,) or None
             The solution (``first`` itself when no bound is violated), None when DAQP fails.
         iterations : int
-            DAQP's iterations over every solve.
+            The QP iterations over every solve (DAQP's, and the compiled QP's: rows
+            added and dropped).
         slack_max : float
             The largest slack ``max(|e_i| - b_i, 0)`` at the solution, m.
         """
         p = len(bound)
         if p != self._p:
             self._buffers(p)
+        check = True
+        if self.compiled:
+            kernel = _KERNEL[0] if _KERNEL else load_kernel()
+            moves = np.empty(self.m)
+            status, _, n_iter, slack = kernel.soft_solve(
+                first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
+                self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), True,
+                self._piece, moves)
+            if status == kernel.SOFT_NOT_BINDING:  # numpy's check: the same numbers
+                return first, iterations, 0.0
+            if status == kernel.SOFT_SOLVED:
+                self.taken["compiled"] += 1
+                return moves, iterations + n_iter, slack
+            # undecided by the compiled check: numpy's decides (below) and the compiled
+            # rounds run from its pieces; a failed compiled solve falls back to DAQP
+            check = status == kernel.SOFT_UNDECIDED
+            iterations += n_iter
         x1 = self._x1
         x1[1:] = first
         e = np.dot(emap, x1)
@@ -259,17 +326,37 @@ class SoftLane:
             return first, iterations, max(worst, 0.0)
         piece = np.subtract(e > 0.0, e < 0.0, dtype=np.intp)  # the side of each error
         piece *= over > VIOLATION_TOL
-        moves, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
-        iterations += n_iter
-        if moves is None:
-            moves, n_iter = self.lifted(first, hess, grad, emap, bound, u_prev)
+        if self.compiled and check:
+            kernel = _KERNEL[0] if _KERNEL else load_kernel()
+            moves = np.empty(self.m)
+            self._piece[:] = piece
+            status, _, n_iter, slack = kernel.soft_solve(
+                first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
+                self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), False,
+                self._piece, moves)
             iterations += n_iter
-            if moves is None:
+            if status == kernel.SOFT_SOLVED:
+                self.taken["compiled"] += 1
+                return moves, iterations, slack
+        found, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
+        iterations += n_iter
+        if found is not None:
+            self.taken["rounds"] += 1
+        else:
+            found, n_iter = self.lifted(first, hess, grad, emap, bound, u_prev)
+            iterations += n_iter
+            if found is None:
                 return None, iterations, math.nan
+            self.taken["lifted"] += 1
+        moves = found
         x1[1:] = moves
         over = np.abs(np.dot(emap, x1))
         over -= bound
         return moves, iterations, max(float(over.max()), 0.0)
+
+    def _cap_now(self) -> int:
+        """The compiled inner QP's iteration cap for the current horizon."""
+        return self._cap if self.max_iter is None else self.max_iter
 
     def _pieces(self, piece: NDArray[np.intp], first: FloatArray, hess: FloatArray,
                 grad: FloatArray, emap: FloatArray, bound: FloatArray,
@@ -387,6 +474,21 @@ class SoftLane:
             return None, iters
         moves: FloatArray = np.array(x[:m])
         return moves, iters
+
+
+def load_kernel() -> ModuleType:
+    """:mod:`~rmpc_cli.controllers.lanekernel`, imported and its solve compiled or loaded
+    from numba's cache (:func:`~rmpc_cli.controllers.lanekernel.warm_up`). Importing numba
+    takes about 0.2 s and loading the solve from its cache about 0.3 s, so this runs only
+    where lane bounds do: when a controller is given its lane
+    (:meth:`~rmpc_cli.controllers.base.Controller.set_lane`, before the run's first step),
+    or at the first solve; never on the validation or listing paths."""
+    if not _KERNEL:
+        from rmpc_cli.controllers import lanekernel
+
+        lanekernel.warm_up()
+        _KERNEL.append(lanekernel)
+    return _KERNEL[0]
 
 
 def declare_cvxpy(lateral: Any, p: int, weights: LaneWeights, bound: Any = None,
