@@ -194,9 +194,11 @@ class MultiStagePosition(TreeController, PositionMPC):
         self._tree_qp: TreeQP | None = None
         self._cvx: CvxpyTreeQP | None = None
         solver = self.solver
+        if tree.trivial:
+            return  # the nominal controller runs (and numba is not imported)
         if isinstance(solver, CondensedQP):
             self._tree_qp = TreeQP(solver, tree, objective)
-        elif not tree.trivial:
+        else:
             structure: Any = getattr(solver, "structure", None)
             name = solver.name
             if objective == "worst" and tree.S > 1 and name not in conic_solvers():

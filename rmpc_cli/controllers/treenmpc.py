@@ -73,6 +73,9 @@ class TreeSQP:
         self.max_iterations = max_iterations
         self.tolerance = tolerance
         self.worst = qp.objective == "worst" and qp.tree.S > 1
+        from rmpc_cli.controllers import treekernels  # numba: where a tree runs
+
+        self._mean_slope = treekernels.mean_slope
 
     def _penalties(self, e: FloatArray, bound: FloatArray | None) -> FloatArray:
         """Every scenario's least-slack penalty (S,) of its lateral errors ``e`` (S, p)."""
@@ -103,9 +106,8 @@ class TreeSQP:
         bounds) and every scenario's true cost plus slack penalty (exact: the maps are exact
         at their own point)."""
         qp = self.qp
-        maps = self.res.maps(x)
-        hess, grad, const = qp.stacked_blocks(maps, u_prev)
-        values = qp.costs(x, hess, grad, const)
+        maps, hess, grad, const, values = self.res.point(x, qp.qp._hess2, qp.qp._rate2x2,
+                                                         qp._rate0)
         emap = None
         if bound is not None and self.lane is not None:
             emap = qp.stacked_lateral(maps)
@@ -131,6 +133,9 @@ class TreeSQP:
         norm = math.inf
         slack = math.nan
         for it in range(1, self.max_iterations + 1):
+            # DAQP starts from the active set of the iterate (the last QP's solution after a
+            # full step): later QPs then take a few active-set changes, not a cold solve
+            qp.warm = x if it > 1 else None
             sol = qp.solve_blocks(hess, grad, const, u_prev, emap, bound, start=float(x[0]))
             qp_iters += sol.iterations
             new = sol.u
@@ -172,7 +177,7 @@ class TreeSQP:
         the change of the linearized errors' slack penalty; for ``worst`` the change of the
         merit of the Gauss-Newton models. Negative away from a solution."""
         tree = self.tree
-        u, u_new = tree.moves(x), tree.moves(new)
+        u_new = tree.moves(new)
         pen_new = np.zeros(tree.S)
         if emap is not None and bound is not None:
             e_new = np.einsum("sij,sj->si", emap[:, :, 1:], u_new) + emap[:, :, 0]
@@ -180,11 +185,12 @@ class TreeSQP:
         if self.worst:
             model = self.qp.costs(new, hess, grad, const) + pen_new
             return min(self.merit(model) - self.merit(values), 0.0)
-        gu = np.einsum("sij,sj->si", hess, u) + grad
-        first = np.einsum("si,si->s", gu, u_new - u)
+        first = self._mean_slope(x, new, tree.index, hess, grad, tree.weights)
+        if emap is None or bound is None:
+            return min(first, 0.0)
         costs = self.qp.costs(x, hess, grad, const)
         # values - costs: the penalties at x
-        return min(float(tree.weights @ (first + pen_new - (values - costs))), 0.0)
+        return min(first + float(tree.weights @ (pen_new - (values - costs))), 0.0)
 
 
 class TreeIpopt:

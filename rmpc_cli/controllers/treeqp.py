@@ -15,7 +15,8 @@ One scenario with weight 1 is the nominal QP bit for bit: its blocks are copied,
 The mean QP with robust horizon 1, no lane bounds and at least :data:`SPLIT_MIN_SCENARIOS`
 scenarios is solved by decomposition over the scenarios
 (:class:`~rmpc_cli.controllers.treesplit.SplitMean`); everything else by DAQP on the dense
-tree QP.
+tree QP. The blocks, the bound-free minimum and the assembly are compiled kernels
+(:mod:`~rmpc_cli.controllers.treekernels`).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ class TreeQP:
         self._up = np.concatenate([np.full(n, st.beta_max), np.full(n, st.dbeta_max)])
         self._lo = -self._up
         self._sense = np.zeros(2 * n, dtype=np.int32)
+        self._beta = st.beta_max
         self._dbeta = st.dbeta_max
         self._rate0 = st.w_rate**2
         self.lane = None if st.lane is None else SoftLane(
@@ -73,6 +75,17 @@ class TreeQP:
         self.split = SplitMean(tree, st.beta_max, st.dbeta_max) if (
             objective == "mean" and tree.r == 1 and tree.S >= SPLIT_MIN_SCENARIOS
             and tree.m > 1) else None
+        # the compiled kernels (numba: imported where a tree runs, not before)
+        from rmpc_cli.controllers import treekernels
+
+        self._k_blocks = treekernels.tree_blocks
+        self._k_unbounded = treekernels.tree_unbounded
+        self._k_keeps = treekernels.keeps_bounds
+        self._k_assemble = treekernels.tree_assemble
+        self._scaled = not (tree.S == 1 and tree.weights[0] == 1.0)
+        #: a point (n,) the next dense DAQP solve starts from (its primal start; the SQP
+        #: sets its iterate), cleared by that solve; None: a cold start
+        self.warm: FloatArray | None = None
 
     def blocks(self, maps: list[tuple[FloatArray, FloatArray | None]], u_prev: float,
                ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -95,13 +108,14 @@ class TreeQP:
 
     def stacked_blocks(self, maps: FloatArray, u_prev: float,
                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """:meth:`blocks` from every scenario's maps stacked (S, q, m + 1), in one batched
-        product."""
-        gram = np.matmul(maps.transpose(0, 2, 1), maps)
-        hess = gram[:, 1:, 1:] + self.qp._hess2
-        grad = gram[:, 0, 1:].copy()
-        grad[:, 0] -= self.qp._rate2x2 * u_prev
-        const = 0.5 * gram[:, 0, 0] + self._rate0 * u_prev**2
+        """:meth:`blocks` from every scenario's maps stacked (S, q, m + 1), in one compiled
+        call (:func:`~rmpc_cli.controllers.treekernels.tree_blocks`)."""
+        S, m = self.tree.S, self.tree.m
+        hess = np.empty((S, m, m))
+        grad = np.empty((S, m))
+        const = np.empty(S)
+        self._k_blocks(np.ascontiguousarray(maps), self.qp._hess2, self.qp._rate2x2,
+                       self._rate0, float(u_prev), hess, grad, const)
         return hess, grad, const
 
     def costs(self, x: FloatArray, hess: FloatArray, grad: FloatArray,
@@ -111,11 +125,11 @@ class TreeQP:
         return self.worst.costs(x, hess, grad, const)
 
     def assemble(self, hess: FloatArray, grad: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """The mean objective's ``(H, f)`` over the tree's unknowns."""
-        w = self.tree.weights
-        if self.tree.S == 1 and w[0] == 1.0:
-            return self.tree.assemble(hess, grad)
-        return self.tree.assemble(hess * w[:, None, None], grad * w[:, None])
+        """The mean objective's ``(H, f)`` over the tree's unknowns (the sums of
+        :meth:`ScenarioTree.assemble` of the weighted blocks, compiled: the same bits)."""
+        out: tuple[FloatArray, FloatArray] = self._k_assemble(
+            hess, grad, self.tree.weights, self.tree.index, self.tree.n, self._scaled)
+        return out
 
     def free_minimum(self, hess_s: FloatArray, grad_s: FloatArray,
                      u_prev: float) -> FloatArray | None:
@@ -128,58 +142,40 @@ class TreeQP:
         """The mean QP's minimizer without bounds (n,) and the Schur complement of the
         shared moves (r, r) (the bound-free objective's Hessian in them), None when
         singular; by the tree's structure, not the n x n matrix: each scenario's free moves
-        are eliminated from its own block (batched solves of (m - r) x (m - r) systems) and
-        the shared moves solve their Schur complement, O(S m^3) instead of DAQP's O(n^3)
-        (docs/multistage.md, section 6)."""
+        are eliminated from its own block ((m - r) x (m - r) systems) and the shared moves
+        solve their Schur complement, O(S m^3) instead of DAQP's O(n^3) (docs/multistage.md,
+        section 6; compiled, :func:`~rmpc_cli.controllers.treekernels.tree_unbounded`)."""
         tree = self.tree
-        r, w = tree.r, tree.weights
-        hw = hess_s * w[:, None, None]
-        gw = grad_s * w[:, None]
-        a = hw[:, :r, :r].sum(axis=0)
-        g = gw[:, :r].sum(axis=0)
-        if r < tree.m:
-            b = hw[:, :r, r:]                                   # (S, r, m - r)
-            c = hw[:, r:, r:]                                   # (S, m - r, m - r)
-            rhs = np.concatenate([b.transpose(0, 2, 1), gw[:, r:, None]], axis=2)
-            try:
-                sol = np.linalg.solve(c, rhs)                   # C^-1 [B', h]
-            except np.linalg.LinAlgError:
-                return None, None
-            a = a - np.einsum("sij,sjk->ik", b, sol[:, :, :r])
-            g = g - np.einsum("sij,sj->i", b, sol[:, :, r])
-        try:
-            shared = np.linalg.solve(a, -g)
-        except np.linalg.LinAlgError:
-            return None, None
         x = np.empty(tree.n)
-        x[:r] = shared
-        if r < tree.m:
-            own = -(np.einsum("sij,j->si", sol[:, :, :r], shared) + sol[:, :, r])
-            x[r:] = own.ravel()
-        return x, a
+        schur = np.empty((tree.r, tree.r))
+        if not self._k_unbounded(hess_s, grad_s, tree.weights, tree.r, x, schur):
+            return None, None
+        return x, schur
 
     def keeps_bounds(self, x: FloatArray | None, u_prev: float) -> FloatArray | None:
         """``x`` (n,) when it is finite and keeps the input and rate bounds, else None."""
-        if x is None:
-            return None
-        st = self.qp.structure
-        rate = self.tree.rate_rows @ x
-        rate[0] -= u_prev
-        if not (np.all(np.isfinite(x)) and float(np.max(np.abs(x))) <= st.beta_max
-                and float(np.max(np.abs(rate))) <= st.dbeta_max):
+        if x is None or not self._k_keeps(x, self.tree.predecessor, float(u_prev),
+                                          self._beta, self._dbeta):
             return None
         return x
 
-    def solve_mean(self, hess: FloatArray, grad: FloatArray,
-                   u_prev: float) -> tuple[FloatArray | None, int]:
+    def solve_mean(self, hess: FloatArray, grad: FloatArray, u_prev: float,
+                   warm: FloatArray | None = None) -> tuple[FloatArray | None, int]:
         """DAQP on the assembled mean QP ``(hess, grad)`` (n x n, n): the unknowns (or None)
-        and DAQP's iterations."""
+        and DAQP's iterations. ``warm`` (n,): a point whose nearly active bounds are DAQP's
+        first working set (its ``primal_start``; the solution is the same, fewer
+        iterations when the active set is nearly right)."""
         n = self.tree.n
         up, lo = self._up, self._lo
         up[n] = self._dbeta + u_prev  # the first shared move is u_0 - u_prev
         lo[n] = u_prev - self._dbeta
         try:
-            x, _, flag, info = daqp.solve(hess, grad, self.tree.rate_rows, up, lo, self._sense)
+            if warm is None:
+                x, _, flag, info = daqp.solve(hess, grad, self.tree.rate_rows, up, lo,
+                                              self._sense)
+            else:
+                x, _, flag, info = daqp.solve(hess, grad, self.tree.rate_rows, up, lo,
+                                              self._sense, primal_start=warm)
         except (ValueError, ArithmeticError):
             return None, 0
         iters = int(info.get("iterations", 0))
@@ -219,9 +215,11 @@ class TreeQP:
         errors (m) as maps of its moves, and ``bound`` (p,) the lane bound (m), with lane
         bounds. ``start``: a first guess of the shared move (rad) for the decomposition over
         the scenarios (:class:`~rmpc_cli.controllers.treesplit.SplitMean`; default the
-        bound-free minimum's)."""
+        bound-free minimum's). DAQP on the dense mean QP starts from :attr:`warm` when it is
+        set (and clears it)."""
         slack = math.nan
         free = None
+        warm, self.warm = self.warm, None
         if self.split is not None and bound is None and start is not None:
             # robust horizon 1, mean, no lane, a first guess: the scenarios' decomposition
             # (it finds the bound-free minimum too, when that keeps the bounds)
@@ -244,7 +242,7 @@ class TreeQP:
         x: FloatArray | None = free
         iters = 0
         if x is None:
-            x, iters = self.solve_mean(hess, grad, u_prev)
+            x, iters = self.solve_mean(hess, grad, u_prev, warm)
         if x is None:
             return QPSolution(None, "failed", iters)
         if self.objective == "worst" and self.tree.S > 1:

@@ -3,7 +3,8 @@
 The multi-stage ``nmpc`` SQP builds its QP from these at each iterate, and multi-stage
 ``position`` with ``linearize: trajectory`` at each scenario's shifted plan (the same
 linearization: docs/nmpc.md, docs/multistage.md). Batched over the scenarios: a step costs
-the same dozen array operations whatever their number.
+one compiled kernel (:func:`~rmpc_cli.controllers.treekernels.tree_maps`) whatever their
+number; the costs and errors of the line search are numpy's.
 """
 
 from __future__ import annotations
@@ -53,14 +54,18 @@ class TreeResiduals:
         self.p, self.m = hz.p, hz.m
         self.tree = tree
         self.blocked = np.minimum(np.arange(hz.p), hz.m - 1)
-        self.blocking = hz.blocking
-        self.lower = hz.lower
-        self.strict = hz.strict
         bikes = [sc.bike(bike) for sc in tree.scenarios]
         steer = [SteeringMap(bike, b) for b in bikes]
         self.identity = np.array([g.identity for g in steer])
         self.kappa = np.array([g.kappa for g in steer])[:, None]
         self.offset = np.array([sc.slip_offset for sc in tree.scenarios])[:, None]
+        # the kernels' flat copies (S,) (numba: imported where a tree runs, not before)
+        from rmpc_cli.controllers import treekernels
+
+        self._kernel_maps = treekernels.tree_maps
+        self._kernel_point = treekernels.tree_point
+        self.kappa_flat = np.ascontiguousarray(self.kappa[:, 0])
+        self.offset_flat = np.ascontiguousarray(self.offset[:, 0])
         self.speed = np.array([sc.speed_scale for sc in tree.scenarios])
         self.tv0 = ts * bike.speed
         self.kr0 = np.array([ts * bike.speed / b.lr for b in bikes])
@@ -73,12 +78,15 @@ class TreeResiduals:
         self.slip_bias = 0.0
         self.off = self.sn = self.cs = self.target = np.zeros(hz.p)
         self.u_prev = 0.0
+        self._rows = 2 * hz.p if self.head_scale > 0 else hz.p
 
     def set_speed(self, ratio: float) -> None:
         """The step's speed over the model's (each scenario's scale multiplies it)."""
         rho = self.speed * ratio
-        self.tv = (self.tv0 * rho)[:, None]          # (S, 1), m
-        self.kr = (self.kr0 * rho)[:, None]          # (S, 1), rad per rad
+        self.tv_flat = self.tv0 * rho                # (S,), m
+        self.kr_flat = self.kr0 * rho                # (S,), rad per rad
+        self.tv = self.tv_flat[:, None]              # (S, 1)
+        self.kr = self.kr_flat[:, None]              # (S, 1)
 
     def prepare(self, measured: FloatArray, window: Window, u_prev: float,
                 slip_bias: float = 0.0, heading_bias: float = 0.0,
@@ -86,7 +94,6 @@ class TreeResiduals:
         """Fix the step (as :meth:`Residuals.prepare` and :meth:`StepProblem.set`)."""
         off, sn, cs = normal_offset(window, measured)
         self.off, self.sn, self.cs = off, sn, cs
-        self._rot = np.column_stack([cs, sn])  # (p, 2): [cos th_k, sin th_k]
         self.psi0 = float(measured[2])
         self.target = unwrap_near(window.headings, self.psi0) - heading_bias
         self.slip_bias = float(slip_bias)
@@ -149,43 +156,28 @@ class TreeResiduals:
         (S, p or 2p, m + 1), the lateral rows, then the heading rows when weighted (the free
         column first; free column plus the moves part at ``moves`` are the residuals), as
         :meth:`CondensedQP.finish` expects. At a scenario's shifted plan these are the maps
-        ``position`` with ``linearize: trajectory`` builds (the same linearization)."""
-        u = moves[:, self.blocked]
-        w = np.where(self.identity[:, None], u, np.arctan(self.kappa * np.tan(u)))
-        w += self.offset
-        if self.slip_bias:
-            w += self.slip_bias
-        rise, ch, sh, e = self._path(w)
-        cw = np.cos(w)
-        cu, su = np.cos(u), np.sin(u)
-        slope = self.kappa / (cu * cu + (self.kappa * su) ** 2)
-        gp = np.where(self.identity[:, None], 1.0, slope)
-        # cos(hh_i - th_k) for i <= k: one product of [cos th, sin th] with [cos hh; sin hh]
-        c = np.matmul(self._rot, np.stack([ch, sh], axis=1))   # (S, k, i)
-        c *= self.lower
-        # de/du = C K,  K = diag(tv g') M + S diag(tv g' kr cos w) M (the blocked moves)
-        a = self.tv * gp
-        k = self._strict_blocking(a * (self.kr * cw))
-        k += a[:, :, None] * self.blocking
-        jac = np.matmul(c, k)                                   # (S, p, m)
-        rows = 2 * self.p if self.head_scale > 0 else self.p
-        out = np.empty((self.tree.S, rows, self.m + 1))
-        lat = out[:, :self.p]
-        lat[:, :, 1:] = jac
-        lat[:, :, 0] = e - np.einsum("skj,sj->sk", jac, moves)
-        lat *= self.lat_scale
-        if self.head_scale > 0:
-            # psi_k+1 = psi0 + kr sum_{j<=k} sin w_j: Jacobian L diag(kr cos w g') M
-            jh = np.matmul(self.lower, (self.kr * cw * gp)[:, :, None] * self.blocking)
-            head = out[:, self.p:]
-            head[:, :, 1:] = jh
-            resid = rise + (self.psi0 - self.target)
-            head[:, :, 0] = resid - np.einsum("skj,sj->sk", jh, moves)
-            head *= self.head_scale
+        ``position`` with ``linearize: trajectory`` builds (the same linearization). The
+        compiled :func:`~rmpc_cli.controllers.treekernels.tree_maps` of the formulas in the
+        class docstring (Jacobian ``C K``, ``K = diag(tv g') M + S diag(tv g' kr cos w) M``,
+        heading Jacobian ``L diag(kr cos w g') M``)."""
+        out = np.empty((self.tree.S, self._rows, self.m + 1))
+        self._kernel_maps(np.ascontiguousarray(moves, dtype=float), self.blocked,
+                          self.identity, self.kappa_flat, self.offset_flat, self.slip_bias,
+                          self.psi0, self.kr_flat, self.tv_flat, self.cs, self.sn, self.off,
+                          self.target, self.lat_scale, self.head_scale, out)
         return out
 
-    def _strict_blocking(self, v: FloatArray) -> FloatArray:
-        """``S diag(v) M`` for every scenario (S, p, m): row k sums ``v_j M_j`` over j < k."""
-        vm = v[:, :, None] * self.blocking
-        out: FloatArray = np.matmul(self.strict, vm)
+    def point(self, x: FloatArray, hess2: FloatArray, rate2x2: float, rate0: float,
+              ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """At the tree's unknowns ``x`` (n,), in one compiled call
+        (:func:`~rmpc_cli.controllers.treekernels.tree_point`): the maps (:meth:`maps`), the
+        blocks ``H_s, f_s, k_s`` of the scenario costs with the constant Hessian ``hess2``
+        (m, m) and the rate terms ``rate2x2``, ``rate0`` (:meth:`TreeQP.stacked_blocks`), and
+        the costs ``J_s`` (S,) there."""
+        out: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] = \
+            self._kernel_point(x, self.tree.index, self.blocked, self.identity,
+                               self.kappa_flat, self.offset_flat, self.slip_bias, self.psi0,
+                               self.kr_flat, self.tv_flat, self.cs, self.sn, self.off,
+                               self.target, self.lat_scale, self.head_scale, hess2, rate2x2,
+                               rate0, self.u_prev)
         return out
