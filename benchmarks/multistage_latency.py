@@ -129,12 +129,14 @@ def where(controller: dict[str, Any], count: int, duration: float,
     treesplit.daqp = TimedDAQP(inner.total, label)  # type: ignore[assignment]
     inner._undo.append(lambda: setattr(treesplit, "daqp", daqp))
     st.wrap(treesplit.SplitMean, "solve", "decomposed mean QP (treesplit)")
-    st.wrap(treeresiduals.TreeResiduals, "maps_at", "maps (batched residuals)")
+    st.wrap(treeresiduals.TreeResiduals, "maps_at", "maps (compiled)")
+    st.wrap(treeresiduals.TreeResiduals, "point", "maps + blocks + costs (compiled)")
+    st.wrap(treeqp.TreeQP, "unbounded", "bound-free minimum (compiled)")
     st.wrap(ms.MultiStagePosition, "scenario_maps", "maps (kernels, per scenario)")
     st.wrap(ms.MultiStagePosition, "point_maps", "maps (batched, at the measured state)")
-    st.wrap(treeqp.TreeQP, "stacked_blocks", "blocks H_s, f_s")
+    st.wrap(treeqp.TreeQP, "stacked_blocks", "blocks H_s, f_s (compiled)")
     st.wrap(treeqp.TreeQP, "blocks", "blocks H_s, f_s")
-    st.wrap(treeqp.TreeQP, "assemble", "assemble H, f")
+    st.wrap(treeqp.TreeQP, "assemble", "assemble H, f (compiled)")
     st.wrap(treeqp.TreeQP, "solve_mean", "DAQP (mean QP)")
     st.wrap(worst.WorstCase, "solve", "worst-case SQP")
     st.wrap(treeresiduals.TreeResiduals, "costs", "line search (true costs)")
@@ -160,6 +162,17 @@ def where(controller: dict[str, Any], count: int, duration: float,
     return shares, parts
 
 
+def warm_up() -> float:
+    """Run every tree controller once (a 9-scenario and an 81-scenario tree, both
+    objectives' code paths) so that the compiled kernels are compiled or loaded from
+    numba's cache before anything is timed; the seconds that took."""
+    t0 = time.perf_counter()
+    for block in CONTROLLERS.values():
+        for count in (9, 81):
+            run_once({**block, "robust": grid(count)}, 0.2 + WARMUP * 0.05)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=8.0, help="seconds per run")
@@ -170,6 +183,7 @@ def main() -> None:
           f" 1.2, {duration:g} s runs (median after {WARMUP} steps)")
     print(f"# {platform.processor() or platform.machine()}, python"
           f" {platform.python_version()}")
+    print(f"# warm-up (the kernels compiled, or loaded from numba's cache): {warm_up():.1f} s")
     print("| controller | S | unknowns | median step (us) | x nominal | CPU per step (us) |")
     print("|---|---|---|---|---|---|")
     failures = []

@@ -371,3 +371,117 @@ def mean_slope(x: FloatArray, new: FloatArray, index: Any, hess: FloatArray,
             first += gu * (new[index[s, i]] - x[index[s, i]])
         total += weights[s] * first
     return total
+
+
+@_compiled
+def active_set_qp(hess: FloatArray, grad: FloatArray, predecessor: Any, guess: FloatArray,
+                  u_prev: float, beta_max: float, dbeta_max: float, primal_tol: float,
+                  dual_tol: float, x: FloatArray, lam: FloatArray) -> bool:
+    """The tree's mean QP (``min 1/2 x'Hx + f'x``, ``|x| <= beta_max``, ``|x_a - x_pred(a)|
+    <= dbeta_max``, ``u_prev`` before unknown 0) solved on a guessed active set, and whether
+    that is its solution: the minimizer with the guessed rows held at their bounds, checked
+    by the KKT conditions (every other row kept to ``primal_tol``, every multiplier of the
+    right sign to ``dual_tol``). True: ``x`` (n,) holds the QP's (unique) solution and
+    ``lam`` (2n,) its multipliers. False (the guess is not the solution's active set, or it
+    holds an unknown twice): solve the QP otherwise (``x``, ``lam`` are garbage).
+
+    ``guess`` (2n,): multipliers in DAQP's order and signs (the n input bounds, then the n
+    rate rows; positive at an upper bound, negative at a lower one, zero: not held), e.g.
+    the last QP's. Each held row fixes its unknown, to a bound or to its predecessor plus a
+    rate bound (an unknown's predecessor comes before it), so ``x = T z + t`` with every row
+    of ``T`` zero or a unit row: the reduced Hessian ``T'HT`` sums entries of H (Cholesky),
+    and the multipliers follow from the stationarity ``Hx + f + A'lam = 0`` from the last
+    unknown back (a rate row's multiplier enters its predecessor's equation)."""
+    n = grad.shape[0]
+    group = np.empty(n, dtype=np.int64)
+    t = np.empty(n)
+    k = 0
+    for a in range(n):
+        bnd = guess[a]
+        rate = guess[n + a]
+        pred = predecessor[a]
+        if bnd != 0.0 and rate != 0.0:
+            return False
+        if bnd != 0.0:
+            group[a] = -1
+            t[a] = beta_max if bnd > 0.0 else -beta_max
+        elif rate != 0.0:
+            if pred < 0:
+                group[a] = -1
+                t[a] = dbeta_max + u_prev if rate > 0.0 else u_prev - dbeta_max
+            else:
+                group[a] = group[pred]
+                t[a] = t[pred] + (dbeta_max if rate > 0.0 else -dbeta_max)
+        else:
+            group[a] = k
+            t[a] = 0.0
+            k += 1
+    # the reduced problem (T'HT) z = -T'(H t + f)
+    red = np.zeros((k, k))
+    rhs = np.zeros(k)
+    for a in range(n):
+        ga = group[a]
+        if ga < 0:
+            continue
+        acc = grad[a]
+        for b in range(n):
+            acc += hess[a, b] * t[b]
+            gb = group[b]
+            if gb >= 0:
+                red[ga, gb] += hess[a, b]
+        rhs[ga] -= acc
+    for i in range(k):  # Cholesky, in place (lower triangle)
+        d = red[i, i]
+        for j in range(i):
+            d -= red[i, j] * red[i, j]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        red[i, i] = d
+        for r in range(i + 1, k):
+            v = red[r, i]
+            for j in range(i):
+                v -= red[r, j] * red[i, j]
+            red[r, i] = v / d
+    for i in range(k):
+        v = rhs[i]
+        for j in range(i):
+            v -= red[i, j] * rhs[j]
+        rhs[i] = v / red[i, i]
+    for i in range(k - 1, -1, -1):
+        v = rhs[i]
+        for j in range(i + 1, k):
+            v -= red[j, i] * rhs[j]
+        rhs[i] = v / red[i, i]
+    for a in range(n):
+        x[a] = t[a] if group[a] < 0 else rhs[group[a]] + t[a]
+    # every other row kept (the held ones are at their bounds by construction)
+    for a in range(n):
+        pred = predecessor[a]
+        before = u_prev if pred < 0 else x[pred]
+        if not math.isfinite(x[a]):
+            return False
+        if guess[a] == 0.0 and abs(x[a]) > beta_max + primal_tol:
+            return False
+        if guess[n + a] == 0.0 and abs(x[a] - before) > dbeta_max + primal_tol:
+            return False
+    # the multipliers, from the last unknown back (a row's children come after it)
+    for i in range(2 * n):
+        lam[i] = 0.0
+    children = np.zeros(n)
+    for a in range(n - 1, -1, -1):
+        g = grad[a]
+        for b in range(n):
+            g += hess[a, b] * x[b]
+        value = children[a] - g
+        if guess[a] != 0.0:
+            if (value if guess[a] > 0.0 else -value) < -dual_tol:
+                return False
+            lam[a] = value
+        elif guess[n + a] != 0.0:
+            if (value if guess[n + a] > 0.0 else -value) < -dual_tol:
+                return False
+            lam[n + a] = value
+            if predecessor[a] >= 0:
+                children[predecessor[a]] += value
+    return True

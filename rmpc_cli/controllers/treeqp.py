@@ -38,6 +38,12 @@ _OK_FLAGS = (1, 2)
 #: the decomposition over the scenarios solves the mean QP from this many scenarios on
 #: (below, DAQP on the dense tree QP is faster: measured, docs/multistage.md section 6)
 SPLIT_MIN_SCENARIOS = 16
+#: a guessed active set of the mean QP is its solution when every other row holds to this
+#: (rad; DAQP's own primal tolerance is 1e-6) and every multiplier has its sign to
+#: :data:`KKT_DUAL_TOL` (:func:`~rmpc_cli.controllers.treekernels.active_set_qp`)
+KKT_PRIMAL_TOL = 1e-12
+#: see :data:`KKT_PRIMAL_TOL` (cost units per rad; DAQP's default dual tolerance)
+KKT_DUAL_TOL = 1e-12
 
 
 class TreeQP:
@@ -82,6 +88,10 @@ class TreeQP:
         self._k_unbounded = treekernels.tree_unbounded
         self._k_keeps = treekernels.keeps_bounds
         self._k_assemble = treekernels.tree_assemble
+        self._k_active = treekernels.active_set_qp
+        #: the multipliers (2n,) of the last dense solve (DAQP's rows and signs), the next
+        #: warm solve's guess of the active set; None before one
+        self._lam: FloatArray | None = None
         self._scaled = not (tree.S == 1 and tree.weights[0] == 1.0)
         #: a point (n,) the next dense DAQP solve starts from (its primal start; the SQP
         #: sets its iterate), cleared by that solve; None: a cold start
@@ -162,13 +172,24 @@ class TreeQP:
     def solve_mean(self, hess: FloatArray, grad: FloatArray, u_prev: float,
                    warm: FloatArray | None = None) -> tuple[FloatArray | None, int]:
         """DAQP on the assembled mean QP ``(hess, grad)`` (n x n, n): the unknowns (or None)
-        and DAQP's iterations. ``warm`` (n,): a point whose nearly active bounds are DAQP's
-        first working set (its ``primal_start``; the solution is the same, fewer
-        iterations when the active set is nearly right)."""
+        and DAQP's iterations. ``warm`` (n,), the SQP's iterate (the last QP's solution):
+        first the last dense solve's active set is tried (its rows held, the KKT conditions
+        checked: :func:`~rmpc_cli.controllers.treekernels.active_set_qp`; one iteration
+        when it is the solution's), then DAQP from the rows nearly active at ``warm`` (its
+        ``primal_start``). Either way the QP's solution, to round-off and DAQP's
+        tolerances."""
         n = self.tree.n
         up, lo = self._up, self._lo
         up[n] = self._dbeta + u_prev  # the first shared move is u_0 - u_prev
         lo[n] = u_prev - self._dbeta
+        if warm is not None and self._lam is not None:
+            x = np.empty(n)
+            lam = np.empty(2 * n)
+            if self._k_active(hess, grad, self.tree.predecessor, self._lam, float(u_prev),
+                              self._beta, self._dbeta, KKT_PRIMAL_TOL, KKT_DUAL_TOL, x, lam):
+                self._lam = lam
+                return x, 1
+        self._lam = None
         try:
             if warm is None:
                 x, _, flag, info = daqp.solve(hess, grad, self.tree.rate_rows, up, lo,
@@ -179,7 +200,10 @@ class TreeQP:
         except (ValueError, ArithmeticError):
             return None, 0
         iters = int(info.get("iterations", 0))
-        return (x, iters) if flag in _OK_FLAGS else (None, iters)
+        if flag not in _OK_FLAGS:
+            return None, iters
+        self._lam = np.asarray(info["lam"], dtype=float)
+        return x, iters
 
     def lateral(self, maps: list[tuple[FloatArray, FloatArray | None]]) -> FloatArray:
         """Each scenario's lateral errors (m) as maps of its moves, (S, p, m + 1)."""

@@ -298,8 +298,9 @@ class NumpyPoint:
 def test_the_sqp_on_the_kernels_equals_the_sqp_on_numpy(lane: bool,
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     """A closed loop of the 9-scenario SQP (DLC, noise, plant l_r x 1.2, soft lane bounds
-    on and off) on the kernels, and again with every kernel replaced by its numpy
-    reference: the same moves to 1e-9 rad."""
+    on and off) on the kernels, and again as it was before them (every kernel replaced by
+    its numpy reference, every QP solved by DAQP from a cold start): the same moves to 1e-9
+    rad."""
     block: dict[str, Any] = {"model": "nmpc", "robust": TREES[9]}
     if lane:
         block["lane"] = {"enabled": True}
@@ -319,6 +320,8 @@ def test_the_sqp_on_the_kernels_equals_the_sqp_on_numpy(lane: bool,
         tq.assemble = lambda h, g: numpy_assemble(tq, h, g)  # type: ignore[method-assign]
         tq.stacked_blocks = lambda maps, u: numpy_blocks(tq, maps, u)  # type: ignore
         self._mean_slope = lambda x, new, _i, h, g, _w: numpy_slope(tq, x, new, h, g)
+        cold = tq.solve_mean  # and DAQP cold on every QP, as before the warm starts
+        tq.solve_mean = lambda h, g, u, warm=None: cold(h, g, u)  # type: ignore
 
     monkeypatch.setattr(TreeSQP, "__init__", numpy_init)
     slow = closed_loop(block, {"shape": "double_lane_change"}, 3.0, disturbance=noise,
@@ -339,3 +342,66 @@ def test_the_kernels_are_compiled_once() -> None:
                  "tree_assemble", "mean_slope"):
         kernel = getattr(treekernels, name)
         assert len(kernel.signatures) <= 1, (name, kernel.signatures)
+
+
+@pytest.mark.parametrize("count", list(TREES))
+@pytest.mark.parametrize("r", [1, 2])
+def test_the_active_set_guess_is_the_qp_solution_only_when_it_is(count: int, r: int) -> None:
+    """The mean QP on a guessed active set (the SQP's later QPs): with DAQP's own active
+    set of a random tree QP (input and rate bounds active, assembled from random blocks)
+    it is accepted, and gives DAQP's solution (to 1e-9 rad, DAQP's tolerances) and
+    multipliers (1e-6 relative), unless that set holds an unknown twice (its bound and its
+    rate row: degenerate, refused, left to DAQP); with one active row dropped, or one
+    inactive row added, it is refused (the KKT check fails) unless that row was weakly
+    active."""
+    rng = np.random.default_rng(zlib.crc32(f"active {count} {r}".encode()))
+    tq = tree_sqp(count, 0.0, robust_horizon=r).qp
+    tree = tq.tree
+    n = tree.n
+    st = tq.qp.structure
+    accepted = refused = twice = 0
+    for _ in range(30):
+        hess, grad = random_blocks(rng, tree.S, tree.m)
+        grad *= rng.uniform(0.5, 30.0)  # the bound-free minimum far outside the bounds
+        h, f = tq.assemble(hess, grad)
+        u_prev = float(rng.uniform(-st.beta_max, st.beta_max))
+        tq._lam = None
+        x_ref, _ = tq.solve_mean(h, f, u_prev)
+        assert x_ref is not None
+        lam_ref = tq._lam
+        assert lam_ref is not None
+        x = np.empty(n)
+        lam = np.empty(2 * n)
+        ok = treekernels.active_set_qp(h, f, tree.predecessor, lam_ref, u_prev, st.beta_max,
+                                       st.dbeta_max, 1e-12, 1e-12, x, lam)
+        if np.any((lam_ref[:n] != 0.0) & (lam_ref[n:] != 0.0)):
+            assert not ok  # an unknown held twice (degenerate): left to DAQP
+            twice += 1
+            continue
+        assert ok
+        assert float(np.max(np.abs(x - x_ref))) <= 1e-9
+        assert float(np.max(np.abs(lam - lam_ref))) <= 1e-6 * float(np.max(np.abs(lam_ref)))
+        accepted += 1
+        # the same through TreeQP (warm): one iteration, the same point
+        x_warm, iters = tq.solve_mean(h, f, u_prev, warm=x_ref)
+        assert iters == 1
+        assert x_warm is not None
+        assert float(np.max(np.abs(x_warm - x_ref))) <= 1e-9
+        held = np.flatnonzero(lam_ref)
+        free = np.flatnonzero(lam_ref == 0.0)
+        assert len(held) > 0
+        for wrong in (held[rng.integers(len(held))], -1 - free[rng.integers(len(free))]):
+            guess = lam_ref.copy()
+            if wrong >= 0:
+                guess[wrong] = 0.0  # an active row released
+            else:
+                guess[-1 - wrong] = 1.0  # an inactive row held at its upper bound
+            if treekernels.active_set_qp(h, f, tree.predecessor, guess, u_prev, st.beta_max,
+                                         st.dbeta_max, 1e-12, 1e-12, x, lam):
+                # accepted only if it is the same solution (a weakly active row)
+                assert float(np.max(np.abs(x - x_ref))) <= 1e-9
+            else:
+                refused += 1
+    assert accepted + twice == 30
+    assert accepted >= 20
+    assert refused >= 1.5 * accepted
