@@ -5,6 +5,9 @@ the tree's QP build and its DAQP solves) at p = 20, m = 5, ts 0.05 on the double
 under noise 0.05, for S = 1, 3, 9, 27, 81 scenarios of ``position`` (both linearizations)
 and ``nmpc`` (SQP), against the nominal controller measured in the same run, with the
 issue's targets: S = 9 at most 12x the nominal step and at most 360 us, S = 81 below 5 ms.
+Every tree controller runs once before anything is timed, so that numba's kernels
+(rmpc_cli/controllers/treekernels.py) are compiled or loaded from its cache (the seconds
+that took are printed).
 A second table says where the time goes (the share of each stage, S = 9 and 81, and inside
 the mean QP's decomposition over the scenarios where it runs, S >= 16). Every
 controller runs the same steps; timings are wall clock on a shared machine, the CPU time per

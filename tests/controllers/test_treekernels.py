@@ -405,3 +405,48 @@ def test_the_active_set_guess_is_the_qp_solution_only_when_it_is(count: int, r: 
     assert accepted + twice == 30
     assert accepted >= 20
     assert refused >= 1.5 * accepted
+
+
+@pytest.mark.parametrize("count", [3, 9])
+def test_a_held_row_is_accepted_exactly_when_its_multiplier_has_its_sign(count: int) -> None:
+    """One row held (an input bound or a rate row, either side), the others not checked
+    (``primal_tol`` infinite): the guess is accepted exactly when the held row's multiplier,
+    from the KKT system solved here in numpy (``[[H, a], [a', 0]]``), has the sign of its
+    side (positive at an upper bound), and then gives that system's point."""
+    rng = np.random.default_rng(zlib.crc32(f"sign {count}".encode()))
+    tq = tree_sqp(count, 0.0).qp
+    tree = tq.tree
+    n = tree.n
+    beta, dbeta = 0.3, 0.05
+    seen = set()
+    for _ in range(40):
+        hess, grad = random_blocks(rng, tree.S, tree.m)
+        h, f = tq.assemble(hess, grad)
+        u_prev = float(rng.uniform(-0.1, 0.1))
+        row = int(rng.integers(2 * n))
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        a = row % n
+        vec = np.zeros(n)
+        vec[a] = 1.0
+        if row < n:
+            value = side * beta
+        else:
+            pred = tree.predecessor[a]
+            if pred >= 0:
+                vec[pred] = -1.0
+            value = side * dbeta + (u_prev if pred < 0 else 0.0)
+        kkt = np.block([[h, vec[:, None]], [vec[None, :], np.zeros((1, 1))]])
+        sol = np.linalg.solve(kkt, np.concatenate([-f, [value]]))
+        x_ref, lam_ref = sol[:n], sol[n]
+        guess = np.zeros(2 * n)
+        guess[row] = side
+        x = np.empty(n)
+        lam = np.empty(2 * n)
+        ok = treekernels.active_set_qp(h, f, tree.predecessor, guess, u_prev, beta, dbeta,
+                                       np.inf, 0.0, x, lam)
+        assert ok == (side * lam_ref >= 0.0)
+        seen.add((row < n, ok))
+        if ok:
+            assert float(np.max(np.abs(x - x_ref))) <= 1e-9
+            assert abs(lam[row] - lam_ref) <= 1e-9 * max(1.0, abs(lam_ref))
+    assert seen == {(True, True), (True, False), (False, True), (False, False)}
