@@ -133,8 +133,8 @@ class TreeSQP:
         norm = math.inf
         slack = math.nan
         for it in range(1, self.max_iterations + 1):
-            # DAQP starts from the active set of the iterate (the last QP's solution after a
-            # full step): later QPs then take a few active-set changes, not a cold solve
+            # later QPs start from the last QP's active set (TreeQP.solve_mean: held and
+            # KKT-checked, else DAQP from the rows nearly active at the iterate)
             qp.warm = x if it > 1 else None
             sol = qp.solve_blocks(hess, grad, const, u_prev, emap, bound, start=float(x[0]))
             qp_iters += sol.iterations

@@ -90,7 +90,8 @@ class TreeQP:
         self._k_assemble = treekernels.tree_assemble
         self._k_active = treekernels.active_set_qp
         #: the multipliers (2n,) of the last dense solve (DAQP's rows and signs), the next
-        #: warm solve's guess of the active set; None before one
+        #: warm solve's guess of the active set; None before one and after a cold solve
+        #: (so a guess comes from the same step's last QP only: runs stay reproducible)
         self._lam: FloatArray | None = None
         self._scaled = not (tree.S == 1 and tree.weights[0] == 1.0)
         #: a point (n,) the next dense DAQP solve starts from (its primal start; the SQP
@@ -244,6 +245,8 @@ class TreeQP:
         slack = math.nan
         free = None
         warm, self.warm = self.warm, None
+        if warm is None:
+            self._lam = None  # a cold solve: no active set kept from another step or run
         if self.split is not None and bound is None and start is not None:
             # robust horizon 1, mean, no lane, a first guess: the scenarios' decomposition
             # (it finds the bound-free minimum too, when that keeps the bounds)
