@@ -450,3 +450,26 @@ def test_a_held_row_is_accepted_exactly_when_its_multiplier_has_its_sign(count: 
             assert float(np.max(np.abs(x - x_ref))) <= 1e-9
             assert abs(lam[row] - lam_ref) <= 1e-9 * max(1.0, abs(lam_ref))
     assert seen == {(True, True), (True, False), (False, True), (False, False)}
+
+
+@pytest.mark.parametrize("lane", [False, True])
+def test_a_reused_sqp_repeats_its_run_bit_for_bit(lane: bool) -> None:
+    """The dense QP keeps the last solve's multipliers as the next guess: a controller run
+    twice, and a fresh one, give the same applied moves bit for bit (a step's first QP
+    forgets them)."""
+    from rmpc_cli.loop.simulate import simulate
+
+    block: dict[str, Any] = {"model": "nmpc", "robust": TREES[9]}
+    if lane:
+        block["lane"] = {"enabled": True}
+    resolved = resolved_spec(block, {"shape": "double_lane_change"}, 2.0,
+                             disturbance={"output_noise_std": 0.05, "seed": 4},
+                             plant={"lr_scale": 1.2})
+    ctrl = build_controller(resolved.spec)
+    first = simulate(resolved.spec, resolved.reference, controller=ctrl)
+    method = ctrl.tree_method  # type: ignore[attr-defined]
+    assert method.qp._lam is not None  # something was kept
+    again = simulate(resolved.spec, resolved.reference, controller=ctrl)
+    fresh = simulate(resolved.spec, resolved.reference)
+    assert again.data["delta"].tobytes() == first.data["delta"].tobytes()
+    assert fresh.data["delta"].tobytes() == first.data["delta"].tobytes()
