@@ -473,3 +473,37 @@ def test_a_reused_sqp_repeats_its_run_bit_for_bit(lane: bool) -> None:
     fresh = simulate(resolved.spec, resolved.reference)
     assert again.data["delta"].tobytes() == first.data["delta"].tobytes()
     assert fresh.data["delta"].tobytes() == first.data["delta"].tobytes()
+
+
+NUMBA_PROBE = """
+import json, sys
+from pathlib import Path
+from rmpc_cli.config.loading import validate_data
+from rmpc_cli.execution.experiment import resolve
+from rmpc_cli.loop.simulate import simulate
+seen = []
+for robust in (None, {}, {"lr_scale": [0.8, 1.2]}):
+    for model in ("position", "nmpc"):
+        data = {"name": "probe", "controller": {"model": model},
+                "reference": {"shape": "double_lane_change"}, "simulation": {"duration": 0.2}}
+        if robust is not None:
+            data["controller"]["robust"] = robust
+        resolved = resolve(validate_data(data), Path())
+        simulate(resolved.spec, resolved.reference)
+        seen.append("numba" in sys.modules)
+print(json.dumps(seen))
+"""
+
+
+@pytest.mark.integration
+def test_numba_is_imported_only_where_a_tree_runs() -> None:
+    """A fresh process: validating and running nominal controllers, and ``robust: {}`` (the
+    nominal controller), leave numba unimported (about 0.2 s); a tree of two scenarios
+    imports it."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", NUMBA_PROBE], capture_output=True, text=True,
+                         check=True)
+    assert json.loads(out.stdout) == [False, False, False, False, True, True]
