@@ -5,6 +5,9 @@ the tree's QP build and its DAQP solves) at p = 20, m = 5, ts 0.05 on the double
 under noise 0.05, for S = 1, 3, 9, 27, 81 scenarios of ``position`` (both linearizations)
 and ``nmpc`` (SQP), against the nominal controller measured in the same run, with the
 issue's targets: S = 9 at most 12x the nominal step and at most 360 us, S = 81 below 5 ms.
+Every tree controller runs once before anything is timed, so that numba's kernels
+(rmpc_cli/controllers/treekernels.py) are compiled or loaded from its cache (the seconds
+that took are printed).
 A second table says where the time goes (the share of each stage, S = 9 and 81, and inside
 the mean QP's decomposition over the scenarios where it runs, S >= 16). Every
 controller runs the same steps; timings are wall clock on a shared machine, the CPU time per
@@ -129,12 +132,14 @@ def where(controller: dict[str, Any], count: int, duration: float,
     treesplit.daqp = TimedDAQP(inner.total, label)  # type: ignore[assignment]
     inner._undo.append(lambda: setattr(treesplit, "daqp", daqp))
     st.wrap(treesplit.SplitMean, "solve", "decomposed mean QP (treesplit)")
-    st.wrap(treeresiduals.TreeResiduals, "maps_at", "maps (batched residuals)")
+    st.wrap(treeresiduals.TreeResiduals, "maps_at", "maps (compiled)")
+    st.wrap(treeresiduals.TreeResiduals, "point", "maps + blocks + costs (compiled)")
+    st.wrap(treeqp.TreeQP, "unbounded", "bound-free minimum (compiled)")
     st.wrap(ms.MultiStagePosition, "scenario_maps", "maps (kernels, per scenario)")
     st.wrap(ms.MultiStagePosition, "point_maps", "maps (batched, at the measured state)")
-    st.wrap(treeqp.TreeQP, "stacked_blocks", "blocks H_s, f_s")
+    st.wrap(treeqp.TreeQP, "stacked_blocks", "blocks H_s, f_s (compiled)")
     st.wrap(treeqp.TreeQP, "blocks", "blocks H_s, f_s")
-    st.wrap(treeqp.TreeQP, "assemble", "assemble H, f")
+    st.wrap(treeqp.TreeQP, "assemble", "assemble H, f (compiled)")
     st.wrap(treeqp.TreeQP, "solve_mean", "DAQP (mean QP)")
     st.wrap(worst.WorstCase, "solve", "worst-case SQP")
     st.wrap(treeresiduals.TreeResiduals, "costs", "line search (true costs)")
@@ -160,6 +165,17 @@ def where(controller: dict[str, Any], count: int, duration: float,
     return shares, parts
 
 
+def warm_up() -> float:
+    """Run every tree controller once (a 9-scenario and an 81-scenario tree, both
+    objectives' code paths) so that the compiled kernels are compiled or loaded from
+    numba's cache before anything is timed; the seconds that took."""
+    t0 = time.perf_counter()
+    for block in CONTROLLERS.values():
+        for count in (9, 81):
+            run_once({**block, "robust": grid(count)}, 0.2 + WARMUP * 0.05)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=8.0, help="seconds per run")
@@ -170,6 +186,7 @@ def main() -> None:
           f" 1.2, {duration:g} s runs (median after {WARMUP} steps)")
     print(f"# {platform.processor() or platform.machine()}, python"
           f" {platform.python_version()}")
+    print(f"# warm-up (the kernels compiled, or loaded from numba's cache): {warm_up():.1f} s")
     print("| controller | S | unknowns | median step (us) | x nominal | CPU per step (us) |")
     print("|---|---|---|---|---|---|")
     failures = []
