@@ -18,22 +18,12 @@ controller with lane bounds is built, never on the validation or listing paths.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
-import numba
 import numpy as np
 
+from rmpc_cli.controllers.jit import compiled as _compiled
 from rmpc_cli.model.plant import FloatArray
-
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-def _compiled(fn: _F) -> _F:
-    """``numba.njit(cache=True)``, typed for mypy (numba ships no type hints)."""
-    out: _F = numba.njit(cache=True)(fn)
-    return out
-
 
 #: :func:`dense_qp`'s status codes
 QP_OPTIMAL = 0
@@ -169,6 +159,11 @@ def _qp(h: FloatArray, f: FloatArray, at: FloatArray, lo: FloatArray, up: FloatA
     n = h.shape[0]
     k = at.shape[1]
     for i in range(k):
+        # a row whose sides cross (a negative lane bound) is infeasible; NaN sides too.
+        # Checked first: the search below adds a row on one side only and would not
+        # look at its other side again
+        if not lo[i] <= up[i]:
+            return QP_INFEASIBLE, 0
         lam[i] = 0.0
         active[i] = False
     for r in range(n + 1):
@@ -422,6 +417,21 @@ def soft_rounds(piece: np.ndarray, hess: FloatArray, grad: FloatArray, emap: Flo
 
 
 @_compiled
+def _row_excess(emap: FloatArray, moves: FloatArray, i: int, bound_i: float,
+                gamma: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """Step i's error ``e_i = emap[i] [1; moves]`` (m), its excess ``|e_i| - b_i`` (m) and
+    the excess's rounding error bound ``gamma (sum of the terms' magnitudes + |b_i|)``
+    (``gamma = 2 (m + 2) u``, with a 1% allowance; see :func:`soft_solve`)."""
+    s = emap[i, 0]
+    mag = abs(s)
+    for c in range(moves.shape[0]):
+        term = emap[i, c + 1] * moves[c]
+        s += term
+        mag += abs(term)
+    return s, abs(s) - bound_i, gamma * (mag + abs(bound_i)) + 1e-300
+
+
+@_compiled
 def soft_solve(first: FloatArray, hess: FloatArray, grad: FloatArray, emap: FloatArray,
                bound: FloatArray, u_prev: float, diff: FloatArray, beta_max: float,
                dbeta_max: float, weights: FloatArray, violation_tol: float, max_iter: int,
@@ -455,14 +465,7 @@ def soft_solve(first: FloatArray, hess: FloatArray, grad: FloatArray, emap: Floa
     gamma = 2.0 * (m + 2) * _UNIT * 1.01
     clear = check
     for i in range(q if check else 0):
-        s = emap[i, 0]
-        mag = abs(s)
-        for c in range(m):
-            term = emap[i, c + 1] * first[c]
-            s += term
-            mag += abs(term)
-        err = gamma * (mag + abs(bound[i])) + 1e-300
-        over = abs(s) - bound[i]
+        s, over, err = _row_excess(emap, first, i, bound[i], gamma)
         if over > violation_tol + err:
             piece[i] = 1 if s > 0.0 else -1
             clear = False
@@ -476,6 +479,9 @@ def soft_solve(first: FloatArray, hess: FloatArray, grad: FloatArray, emap: Floa
                                         beta_max, dbeta_max, weights, max_iter, moves)
     if status != SOFT_SOLVED:
         return status, rounds, iters, math.nan
+    for c in range(m):  # inf or NaN (numpy's error model): the caller falls back to DAQP
+        if not math.isfinite(moves[c]):
+            return QP_NOT_CONVEX, rounds, iters, math.nan
     return SOFT_SOLVED, rounds, iters, slack_of(emap, bound, moves)
 
 
@@ -506,14 +512,7 @@ def penalty_at(emap: FloatArray, moves: FloatArray, bound: FloatArray, l1: float
     total = 0.0
     squares = 0.0
     for i in range(bound.shape[0]):
-        s = emap[i, 0]
-        mag = abs(s)
-        for c in range(m):
-            term = emap[i, c + 1] * moves[c]
-            s += term
-            mag += abs(term)
-        over = abs(s) - bound[i]
-        err = gamma * (mag + abs(bound[i])) + 1e-300
+        _, over, err = _row_excess(emap, moves, i, bound[i], gamma)
         if over < -err:
             continue
         if over <= err:

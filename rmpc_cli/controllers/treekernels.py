@@ -24,21 +24,12 @@ order of some sums differs, so results agree to round-off. This module imports n
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
-import numba
 import numpy as np
 
+from rmpc_cli.controllers.jit import compiled as _compiled
 from rmpc_cli.model.plant import FloatArray
-
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-def _compiled(func: _F) -> _F:
-    """``numba.njit(cache=True)``, typed as the function it compiles."""
-    out: _F = numba.njit(cache=True)(func)
-    return out
 
 
 @_compiled
@@ -330,7 +321,7 @@ def keeps_bounds(x: FloatArray, predecessor: Any, u_prev: float, beta_max: float
         if not math.isfinite(v) or abs(v) > beta_max:
             return False
         before = u_prev if predecessor[a] < 0 else x[predecessor[a]]
-        if abs(v - before) > dbeta_max:
+        if not abs(v - before) <= dbeta_max:  # NaN (in u_prev): not kept
             return False
     return True
 
@@ -461,9 +452,10 @@ def active_set_qp(hess: FloatArray, grad: FloatArray, predecessor: Any, guess: F
         before = u_prev if pred < 0 else x[pred]
         if not math.isfinite(x[a]):
             return False
-        if guess[a] == 0.0 and abs(x[a]) > beta_max + primal_tol:
+        # written as `not (... <= ...)` so that a NaN (in u_prev) refuses the guess
+        if guess[a] == 0.0 and not abs(x[a]) <= beta_max + primal_tol:
             return False
-        if guess[n + a] == 0.0 and abs(x[a] - before) > dbeta_max + primal_tol:
+        if guess[n + a] == 0.0 and not abs(x[a] - before) <= dbeta_max + primal_tol:
             return False
     # the multipliers, from the last unknown back (a row's children come after it)
     for i in range(2 * n):
@@ -475,11 +467,11 @@ def active_set_qp(hess: FloatArray, grad: FloatArray, predecessor: Any, guess: F
             g += hess[a, b] * x[b]
         value = children[a] - g
         if guess[a] != 0.0:
-            if (value if guess[a] > 0.0 else -value) < -dual_tol:
+            if not (value if guess[a] > 0.0 else -value) >= -dual_tol:  # NaN: refused
                 return False
             lam[a] = value
         elif guess[n + a] != 0.0:
-            if (value if guess[n + a] > 0.0 else -value) < -dual_tol:
+            if not (value if guess[n + a] > 0.0 else -value) >= -dual_tol:
                 return False
             lam[n + a] = value
             if predecessor[a] >= 0:

@@ -137,6 +137,21 @@ def test_dense_qp_equals_daqp_and_clarabel_on_random_qps(kind: str) -> None:
     assert upper_active >= 40
 
 
+def test_dense_qp_refuses_rows_whose_sides_cross() -> None:
+    """A row with ``lo > up`` (a lane bound below zero) or a NaN side is infeasible: the
+    search would otherwise add it on one side and never look at the other."""
+    h = np.eye(2)
+    f = np.array([-1.0, 0.5])
+    a = np.array([[1.0, 0.0], [0.0, 1.0]])
+    crossed = solve(h, f, a, np.array([1.0, -1.0]), np.array([-1.0, 1.0]))
+    assert crossed[0] == lanekernel.QP_INFEASIBLE
+    assert solve(h, f, a, np.array([np.nan, -1.0]), np.array([1.0, 1.0]))[0] == \
+        lanekernel.QP_INFEASIBLE
+    equal = solve(h, f, a, np.array([0.3, -1.0]), np.array([0.3, 1.0]))  # lo == up: kept
+    assert equal[0] == lanekernel.QP_OPTIMAL
+    assert equal[2][0] == pytest.approx(0.3, abs=1e-12)
+
+
 def test_dense_qp_reports_its_failures() -> None:
     """Infeasible rows, a singular H and the iteration cap are reported, not solved."""
     h = np.eye(2)

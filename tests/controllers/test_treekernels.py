@@ -507,3 +507,24 @@ def test_numba_is_imported_only_where_a_tree_runs() -> None:
     out = subprocess.run([sys.executable, "-c", NUMBA_PROBE], capture_output=True, text=True,
                          check=True)
     assert json.loads(out.stdout) == [False, False, False, False, True, True]
+
+
+def test_a_nan_refuses_the_active_set_guess_and_the_bound_check() -> None:
+    """A NaN in the gradient or in ``u_prev`` fails the KKT check (comparisons written so
+    that NaN refuses) instead of passing a held point as the solution."""
+    pred = np.array([-1, 0], dtype=np.intp)
+    held = np.array([1.0, 1.0, 0.0, 0.0])  # both unknowns at their upper bound
+    x = np.empty(2)
+    lam = np.empty(4)
+    args = (0.2, 0.5, 1e-12, 1e-12, x, lam)  # beta_max, dbeta_max, tolerances
+    good = np.array([-5.0, -5.0])
+    assert treekernels.active_set_qp(np.eye(2), good, pred, held, 0.1, *args)
+    assert np.array_equal(x, [0.2, 0.2])
+    assert not treekernels.active_set_qp(np.eye(2), np.array([np.nan, -5.0]), pred, held,
+                                         0.1, *args)
+    free = np.zeros(4)
+    assert not treekernels.active_set_qp(np.eye(2), np.array([-0.1, -0.1]), pred, free,
+                                         float("nan"), *args)
+    point = np.array([0.1, 0.1])
+    assert treekernels.keeps_bounds(point, pred, 0.1, 0.2, 0.5)
+    assert not treekernels.keeps_bounds(point, pred, float("nan"), 0.2, 0.5)
