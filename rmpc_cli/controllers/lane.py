@@ -301,20 +301,15 @@ class SoftLane:
             self._buffers(p)
         check = True
         if self.compiled:
-            kernel = _KERNEL[0] if _KERNEL else load_kernel()
-            moves = np.empty(self.m)
-            status, _, n_iter, slack = kernel.soft_solve(
-                first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
-                self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), True,
-                self._piece, moves)
-            if status == kernel.SOFT_NOT_BINDING:  # numpy's check: the same numbers
+            status, n_iter, slack, moves = self._solve_compiled(
+                first, hess, grad, emap, bound, u_prev, True)
+            if status == _KERNEL[0].SOFT_NOT_BINDING:  # numpy's check: the same numbers
                 return first, iterations, 0.0
-            if status == kernel.SOFT_SOLVED:
-                self.taken["compiled"] += 1
+            if status == _KERNEL[0].SOFT_SOLVED:
                 return moves, iterations + n_iter, slack
             # undecided by the compiled check: numpy's decides (below) and the compiled
             # rounds run from its pieces; a failed compiled solve falls back to DAQP
-            check = status == kernel.SOFT_UNDECIDED
+            check = status == _KERNEL[0].SOFT_UNDECIDED
             iterations += n_iter
         x1 = self._x1
         x1[1:] = first
@@ -327,16 +322,11 @@ class SoftLane:
         piece = np.subtract(e > 0.0, e < 0.0, dtype=np.intp)  # the side of each error
         piece *= over > VIOLATION_TOL
         if self.compiled and check:
-            kernel = _KERNEL[0] if _KERNEL else load_kernel()
-            moves = np.empty(self.m)
             self._piece[:] = piece
-            status, _, n_iter, slack = kernel.soft_solve(
-                first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
-                self.dbeta_max, self._weights, VIOLATION_TOL, self._cap_now(), False,
-                self._piece, moves)
+            status, n_iter, slack, moves = self._solve_compiled(
+                first, hess, grad, emap, bound, u_prev, False)
             iterations += n_iter
-            if status == kernel.SOFT_SOLVED:
-                self.taken["compiled"] += 1
+            if status == _KERNEL[0].SOFT_SOLVED:
                 return moves, iterations, slack
         found, n_iter = self._pieces(piece, first, hess, grad, emap, bound, u_prev)
         iterations += n_iter
@@ -354,9 +344,22 @@ class SoftLane:
         over -= bound
         return moves, iterations, max(float(over.max()), 0.0)
 
-    def _cap_now(self) -> int:
-        """The compiled inner QP's iteration cap for the current horizon."""
-        return self._cap if self.max_iter is None else self.max_iter
+    def _solve_compiled(self, first: FloatArray, hess: FloatArray, grad: FloatArray,
+                        emap: FloatArray, bound: FloatArray, u_prev: float,
+                        check: bool) -> tuple[int, int, float, FloatArray]:
+        """:func:`~rmpc_cli.controllers.lanekernel.soft_solve` (loaded on first use): with
+        ``check`` its own violation check first, else its rounds from :attr:`_piece`. Its
+        status, QP iterations, largest slack (m) and the moves (m,), counted in
+        :attr:`taken` when solved."""
+        kernel = _KERNEL[0] if _KERNEL else load_kernel()
+        moves = np.empty(self.m)
+        cap = self._cap if self.max_iter is None else self.max_iter
+        status, _, n_iter, slack = kernel.soft_solve(
+            first, hess, grad, emap, bound, float(u_prev), self._diff, self.beta_max,
+            self.dbeta_max, self._weights, VIOLATION_TOL, cap, check, self._piece, moves)
+        if status == kernel.SOFT_SOLVED:
+            self.taken["compiled"] += 1
+        return status, n_iter, slack, moves
 
     def _pieces(self, piece: NDArray[np.intp], first: FloatArray, hess: FloatArray,
                 grad: FloatArray, emap: FloatArray, bound: FloatArray,
